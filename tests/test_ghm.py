@@ -5,7 +5,9 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
+from pcvnotes import stats
 from pcvnotes.errors import (
+    ConvergenceError,
     CovarianceError,
     InsufficientDataError,
     ShapeError,
@@ -13,12 +15,14 @@ from pcvnotes.errors import (
 )
 from pcvnotes.ghm import (
     constraints_only,
+    gauss_helmert,
     gauss_markov,
     linear_gauss_helmert,
     quasi_gauss_markov,
     solve_spd,
     weighted_pinv,
 )
+from pcvnotes.lie import so3_exp, so3_left_jacobian_inv, so3_log
 
 
 def random_spd(rng, n, cond=10.0):
@@ -243,3 +247,193 @@ def test_solve_spd():
     np.testing.assert_allclose(solve_spd(M), np.linalg.inv(M), atol=1e-10)
     with pytest.raises(SingularMatrixError):
         solve_spd(np.ones((3, 3)))
+
+
+# ---------------------------------------------------------------- nonlinear Gauss-Helmert
+
+
+
+def circle_g(x, y):
+    return (np.sum((y - x[..., None, :2]) ** 2, -1) - x[..., None, 2] ** 2)[..., None]
+
+
+def circle_jx(x, y):
+    d = y - x[..., None, :2]
+    r = np.broadcast_to(-2 * x[..., None, 2:3], d.shape[:-1] + (1,))
+    return np.concatenate([-2 * d, r], -1)[..., None, :]
+
+
+def circle_jy(x, y):
+    return (2 * (y - x[..., None, :2]))[..., None, :]
+
+
+def circle_data(rng, I=20, s=0.05, K=None):
+    th = rng.uniform(0, 2 * np.pi, I)
+    P = np.array([1.0, 2.0]) + 3.0 * np.column_stack([np.cos(th), np.sin(th)])
+    shape = (I, 2) if K is None else (K, I, 2)
+    return P, P + s * rng.standard_normal(shape), s**2 * np.eye(2)
+
+
+def test_ghm_linear_model_one_step():
+    rng = np.random.default_rng(20)
+    X, Y, b, l, cov = random_linear_ghm(rng)
+    ref = linear_gauss_helmert(X, Y, b, l, cov)
+    res = gauss_helmert(lambda x, y: X @ x + Y.T @ y + b, l, cov, np.zeros(2),
+                        jac_x=lambda x, y: X, jac_y=lambda x, y: Y.T)
+    assert res.converged and res.iterations <= 2
+    np.testing.assert_allclose(res.x, ref.x, atol=1e-10)
+    np.testing.assert_allclose(res.y, ref.y, atol=1e-10)
+    np.testing.assert_allclose(res.cov_x, ref.cov_x, atol=1e-10)
+    np.testing.assert_allclose(res.sigma0_sq, ref.sigma0_sq, rtol=1e-10)
+    # numeric Jacobians
+    res2 = gauss_helmert(lambda x, y: X @ x + Y.T @ y + b, l, cov, np.zeros(2))
+    np.testing.assert_allclose(res2.x, ref.x, atol=1e-8)
+
+
+def test_ghm_circle_variants_agree():
+    rng = np.random.default_rng(21)
+    _, L, cov = circle_data(rng)
+    x0 = np.array([0.5, 1.5, 2.5])
+    r = gauss_helmert(circle_g, L, cov, x0, jac_x=circle_jx, jac_y=circle_jy, keep_history=True)
+    assert r.converged and r.redundancy == 17
+    assert r.constraint_residual < 1e-10
+    # the three forms of the variance factor (1.135)
+    np.testing.assert_allclose(r.omega, np.sum(r.v**2) / cov[0, 0], rtol=1e-12)
+    np.testing.assert_allclose(r.omega_g, r.omega, rtol=1e-8)
+    # numeric Jacobians, dense covariance, tuple form
+    rn = gauss_helmert(circle_g, L, cov, x0)
+    np.testing.assert_allclose(rn.x, r.x, atol=1e-9)
+    rd = gauss_helmert((circle_g, circle_jx, circle_jy), L, np.kron(np.eye(20), cov), x0)
+    np.testing.assert_allclose(rd.x, r.x, atol=1e-12)
+    np.testing.assert_allclose(rd.cov_x, r.cov_x, atol=1e-14)
+    np.testing.assert_allclose(rd.y, r.y, atol=1e-12)
+    rb = gauss_helmert(circle_g, L, np.broadcast_to(cov, (20, 2, 2)), x0, jac_x=circle_jx,
+                       jac_y=circle_jy)
+    np.testing.assert_allclose(rb.x, r.x, atol=1e-12)
+    # corrections shrink (Figure 1.1): last correction far below the first
+    assert np.abs(r.history[-1]["dx"]).max() < 1e-6 * np.abs(r.history[0]["dx"]).max()
+
+
+def test_ghm_circle_batched_equals_single():
+    rng = np.random.default_rng(22)
+    _, L, cov = circle_data(rng, K=4)
+    x0 = np.tile([0.5, 1.5, 2.5], (4, 1))
+    rb = gauss_helmert(circle_g, L, cov, x0, jac_x=circle_jx, jac_y=circle_jy)
+    assert rb.x.shape == (4, 3) and rb.cov_x.shape == (4, 3, 3) and rb.converged.shape == (4,)
+    for k in range(4):
+        rk = gauss_helmert(circle_g, L[k], cov, x0[k], jac_x=circle_jx, jac_y=circle_jy)
+        np.testing.assert_allclose(rb.x[k], rk.x, atol=1e-10)
+        np.testing.assert_allclose(rb.sigma0_sq[k], rk.sigma0_sq, rtol=1e-8)
+
+
+def test_ghm_circle_monte_carlo():
+    """No bias, cov_x = empirical covariance, sigma0^2 ~ chi2_R / R (alpha = 0.001, K = 3000).
+
+    Small noise (0.01 for radius 3) so the O(sigma^2) bias of the nonlinear estimate is far below
+    the resolution of the mean test.
+    """
+    rng = np.random.default_rng(23)
+    K = 3000
+    _, L, cov = circle_data(rng, s=0.01, K=K)
+    x0 = np.tile([0.9, 2.1, 2.9], (K, 1))
+    r = gauss_helmert(circle_g, L, cov, x0, jac_x=circle_jx, jac_y=circle_jy)
+    cov_x = r.cov_x.mean(0)        # the points are fixed; cov_x varies only to O(sigma)
+    truth = np.array([1.0, 2.0, 3.0])
+    assert stats.test_mean(r.x, truth, cov_x).accepted
+    assert stats.test_covariance(r.x, cov_x).accepted
+    assert stats.test_variance_factor(r.sigma0_sq, r.redundancy).accepted
+    # power: a covariance 20 % too large in every std is rejected
+    assert not stats.test_covariance(r.x, 1.44 * cov_x).accepted
+
+
+def test_ghm_observed_linearization_runs():
+    rng = np.random.default_rng(24)
+    _, L, cov = circle_data(rng)
+    x0 = np.array([0.5, 1.5, 2.5])
+    r1 = gauss_helmert(circle_g, L, cov, x0, jac_x=circle_jx, jac_y=circle_jy)
+    r2 = gauss_helmert(circle_g, L, cov, x0, jac_x=circle_jx, jac_y=circle_jy,
+                       linearize_at="observed")
+    assert r2.converged
+    # close (noise is small) but not identical
+    assert 0 < np.abs(r1.x - r2.x).max() < 0.5 * r1.sigma_x.max()
+
+
+def rot_avg_model():
+    """Observed rotations Y_i of one unknown rotation R: g_i = vee(log(Y_i R^T)) (c = d = 3)."""
+
+    def g(R, Y):
+        return so3_log(Y.reshape(Y.shape[:-1] + (3, 3)) @ np.swapaxes(R, -1, -2)[..., None, :, :])
+
+    def jx(R, Y):
+        phi = g(R, Y)
+        return -so3_left_jacobian_inv(-phi)
+
+    def jy(R, Y):
+        return so3_left_jacobian_inv(g(R, Y))
+
+    def upd_x(R, dr):
+        return so3_exp(dr) @ R
+
+    def upd_y(Y, dy):
+        M = Y.reshape(Y.shape[:-1] + (3, 3))
+        return (so3_exp(dy) @ M).reshape(Y.shape)
+
+    def resid(Y, Lr):
+        A = Y.reshape(Y.shape[:-1] + (3, 3))
+        B = Lr.reshape(Lr.shape[:-1] + (3, 3))
+        return so3_log(A @ np.swapaxes(B, -1, -2))
+
+    return g, jx, jy, upd_x, upd_y, resid
+
+
+def test_ghm_rotation_observations_manifold():
+    rng = np.random.default_rng(25)
+    I = 6
+    R_true = so3_exp(np.array([0.3, -0.2, 1.0]))
+    covs = np.stack([np.diag(rng.uniform(0.5, 2, 3)) * 1e-4 for _ in range(I)])
+    r_noise = np.einsum("ijk,ik->ij", np.linalg.cholesky(covs), rng.standard_normal((I, 3)))
+    Lr = (so3_exp(r_noise) @ R_true).reshape(I, 9)
+    g, jx, jy, ux, uy, resid = rot_avg_model()
+    res = gauss_helmert(g, Lr, covs, np.eye(3), jac_x=jx, jac_y=jy, update_x=ux, update_y=uy,
+                        residual=resid)
+    assert res.converged and res.redundancy == 15
+    # the estimate is a rotation
+    np.testing.assert_allclose(res.x @ res.x.T, np.eye(3), atol=1e-12)
+    # first order: cov_x = (sum W_i)^-1
+    # at convergence y_i = R exactly, so the Jacobians are -I and I and cov_x = (sum W_i)^-1
+    np.testing.assert_allclose(res.cov_x, np.linalg.inv(np.linalg.inv(covs).sum(0)),
+                               atol=1e-12 * np.max(covs))
+    # numeric Jacobians through the update functions give the same estimate
+    res_n = gauss_helmert(g, Lr, covs, np.eye(3), update_x=ux, update_y=uy, residual=resid,
+                          jac_x=jx)
+    np.testing.assert_allclose(res_n.x, res.x, atol=1e-9)
+    np.testing.assert_allclose(res.omega_g, res.omega, rtol=1e-6)
+
+
+def test_ghm_errors():
+    rng = np.random.default_rng(26)
+    _, L, cov = circle_data(rng, I=2)
+    with pytest.raises(InsufficientDataError):
+        gauss_helmert(circle_g, L, cov, np.array([1.0, 2, 3]), jac_x=circle_jx, jac_y=circle_jy)
+    _, L, cov = circle_data(rng)
+    with pytest.raises(ConvergenceError) as info:
+        gauss_helmert(circle_g, L, cov, np.array([0.0, 0, 1]), jac_x=circle_jx, jac_y=circle_jy,
+                      maxiter=2)
+    assert info.value.result.iterations == 2
+    r = gauss_helmert(circle_g, L, cov, np.array([0.0, 0, 1]), jac_x=circle_jx,
+                      jac_y=circle_jy, maxiter=2, raise_on_failure=False)
+    assert not r.converged
+    # a parameter the constraints do not depend on: singular normal matrix
+    with pytest.raises(SingularMatrixError):
+        gauss_helmert(lambda x, y: circle_g(x[:3], y), L, cov, np.array([0.5, 1.5, 2.5, 0.0]))
+    with pytest.raises(ShapeError):
+        gauss_helmert(circle_g, L, np.eye(3), np.array([0.5, 1.5, 2.5]))
+    with pytest.raises(CovarianceError):
+        gauss_helmert(circle_g, L, -cov, np.array([0.5, 1.5, 2.5]))
+
+    def bad_g(x, y):
+        with np.errstate(invalid="ignore"):
+            return np.log(circle_g(x, y) + 1e3 * (x[2] - 3))
+
+    with pytest.raises(ConvergenceError):
+        gauss_helmert(bad_g, L, cov, np.array([0.5, 1.5, 2.0]))

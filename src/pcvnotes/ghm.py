@@ -395,9 +395,369 @@ def quasi_gauss_markov(X, Y, b, l, cov_ll=None):
                      y=step2.y, v=step2.v, omega=omega, cov_y=cov_y)
 
 
-def gauss_helmert(*args, **kwargs):  # placeholder until the nonlinear estimator lands
-    """Nonlinear Gauss-Helmert estimator (note 1, Algorithm 1); see below."""
-    raise NotImplementedError("the nonlinear gauss_helmert estimator is not implemented yet")
+# ----------------------------------------------------------------------------------------------
+# nonlinear Gauss-Helmert model
 
 
-_ = ConvergenceError
+def _add(a, da):
+    return a + da
+
+
+def _sub(y, l):
+    return y - l
+
+
+def _numeric_jac_x(g, update_x, x, y, U, h=1e-6):
+    """Central differences of g w.r.t. the U parameter corrections (one call pair per u)."""
+    cols = []
+    for u in range(U):
+        e = np.zeros(U)
+        e[u] = h
+        diff = np.asarray(g(update_x(x, e), y)) - np.asarray(g(update_x(x, -e), y))
+        cols.append(diff / (2 * h))
+    return np.stack(cols, axis=-1)
+
+
+def _numeric_jac_y(g, update_y, x, y, e_dim, batch_group_shape, h):
+    """Central differences of g_i w.r.t. the e corrections of group i, all groups at once."""
+    cols = []
+    for k in range(e_dim):
+        d = np.zeros(batch_group_shape + (e_dim,))
+        d[..., k] = h[..., k] if np.ndim(h) else h
+        step = 2 * (h[..., k] if np.ndim(h) else h)
+        diff = np.asarray(g(x, update_y(y, d))) - np.asarray(g(x, update_y(y, -d)))
+        cols.append(diff / np.asarray(step)[..., None])
+    return np.stack(cols, axis=-1)
+
+
+def _check_out(a, shape, what):
+    a = np.asarray(a, dtype=float)
+    if a.shape != shape:
+        try:
+            a = np.broadcast_to(a, shape)
+        except ValueError:
+            raise ShapeError(f"{what} returned shape {a.shape}, expected {shape}") from None
+    if not np.all(np.isfinite(a)):
+        raise ConvergenceError(f"{what} returned NaN or inf (the iteration diverged, or the "
+                               "approximate values are outside the domain of the model)")
+    return a
+
+
+def gauss_helmert(g, l, cov_ll, x0, *, jac_x=None, jac_y=None, update_x=None, update_y=None,
+                  residual=None, grouped=None, y0=None, tol=1e-8, maxiter=50, sigma_x=None,
+                  linearize_at="fitted", raise_on_failure=True, keep_history=False):
+    """Nonlinear Gauss-Helmert estimator (note 1, Sect. 1.5, Algorithm 1).
+
+    Finds parameters ``x`` and mean observations ``y`` minimizing ``v^T Sigma_ll^{-1} v`` with
+    ``v = u_y^{-1}(y, l)`` subject to ``g(x, y) = 0``, by iterating the linear substitute problem
+    (1.97)/(1.98) (book {eq}`ghm-eq-substitute`):
+
+    (a) Jacobians ``X = dg/d(dx)`` and ``Y^T = dg/d(dy)`` at the current ``(x^a, y^a)`` (1.96);
+    (b) contradictions ``c_g = -g(x^a, y^a) + Y^T v^a``, i.e. ``-g(x^a, l)`` linearized at
+        ``y^a`` (the note's (1.99)/(1.111) ``c_g = -g(x^a, l)`` holds only to first order), and
+        ``W_gg = (Y^T Sigma_ll Y)^{-1}``;
+    (c) normal equations ``N dx = m``, ``N = sum_i X_i^T W_gg,i X_i``, ``m = sum_i X_i^T W_gg,i
+        c_g,i`` assembled from the group contributions (1.100)/(1.118);
+    (d) ``x^a := u_x(x^a, dx)`` (1.101);
+    (e) ``dy = Sigma_ll Y W_gg (c_g - X dx) - v^a`` (1.103)/(1.129);
+    (f) ``y^a := u_y(y^a, dy)`` (1.104),
+
+    until ``max_u |dx_u| / sigma_u < tol`` and ``max_n |dy_n| / sigma_ln < tol`` (or ``maxiter``).
+    Then ``cov_x = N^{-1}`` at the estimate (the Cramér-Rao bound (1.136)), ``sigma0_sq =
+    Omega / (G - U)`` (1.135).
+
+    Parameters
+    ----------
+    g : callable ``g(x, y)``, or a tuple ``(g, jac_x, jac_y)``
+        Constraints. Grouped model: ``y`` has shape (*B, I, d) and ``g`` returns (*B, I, c),
+        group i depending on ``y[..., i, :]`` only. Dense model: ``y`` (*B, N), ``g`` returns
+        (*B, G).  The tuple form accepts the output of
+        :func:`pcvnotes.symbolic.lambdify_jacobians` (no batch axes B there).
+    l : ndarray (*B, I, d) (grouped) or (*B, N) (dense)
+        Observations; optional leading batch axes B (e.g. Monte Carlo samples) are solved
+        simultaneously, without a Python loop over samples or groups.
+    cov_ll : ndarray
+        Covariance of the observation *corrections* (e per group, e = d unless the observations
+        are redundantly represented): grouped model (e, e) shared by all groups, (..., I, e, e)
+        block-diagonal, or dense (I e, I e); dense model (..., N, N).
+    x0 : ndarray (*B, U) or object
+        Approximate parameters, in any representation ``update_x`` understands.
+    jac_x, jac_y : callable ``f(x, y)``, optional
+        ``X = dg/d(dx)``: (*B, I, c, U) grouped, (*B, G, U) dense; ``Y^T = dg/d(dy)``:
+        (*B, I, c, e) grouped, (*B, G, e_total) dense.  Derivatives are w.r.t. the minimal
+        corrections used by ``update_x``/``update_y``.  If omitted, central differences through
+        the update functions are used (U resp. e pairs of calls of ``g``).
+    update_x : callable ``u_x(x, dx)``, optional
+        Parameter update (1.78), e.g. a rotation ``R(dr) R^a`` (1.84); default ``x + dx``.
+    update_y : callable ``u_y(y, dy)``, optional
+        Update of the mean observations (1.79) with dy of shape (*B, I, e); default ``y + dy``.
+    residual : callable ``u_y^{-1}(y, l)``, optional
+        Residuals ``v`` of shape (*B, I, e) (1.90), e.g. ``vee(log(R_y R_l^T))`` for a rotation
+        observed as ``R_l = R(r) R_y`` (1.92); default ``y - l``.
+    grouped : bool, optional
+        Grouped model; default: True if ``l.ndim >= 2``. Pass False for a batched dense model.
+    y0 : ndarray, optional
+        Initial mean observations (default ``l``, Algorithm 1 line 3).
+    tol : float
+        Threshold ``T_x`` on corrections relative to their standard deviations (Alg. 1, line 12).
+    maxiter : int
+    sigma_x : ndarray (U,), optional
+        Standard deviations for the convergence criterion; default ``sqrt(diag(N^{-1}))`` of the
+        current iteration.
+    linearize_at : {"fitted", "observed"}
+        "observed" skips steps (e)-(f): Jacobians at ``(x^a, l)``, ``y`` fitted once at the end
+        (the approximation of the note's remark after (1.109); biased for large noise).
+    raise_on_failure : bool
+        Raise :class:`ConvergenceError` (with the partial result as ``.result``) if the threshold
+        is not met within ``maxiter``; otherwise return with ``converged`` False.
+    keep_history : bool
+        Store corrections and iterates per iteration in ``result.history``.
+
+    Returns
+    -------
+    GHMResult
+        ``x``, ``cov_x`` (*B, U, U), ``sigma0_sq`` (*B), ``redundancy`` R = G - U, ``y`` fitted
+        observations, ``v`` residuals (*B, I, e), ``omega`` = v^T W v, ``omega_g`` = c_g^T W_gg
+        c_g, ``constraint_residual`` = max |g(x, y)|, ``iterations``, ``converged`` (*B).
+
+    Raises
+    ------
+    ShapeError, CovarianceError
+        Inconsistent shapes, a covariance that is not symmetric positive definite.
+    InsufficientDataError
+        R = G - U < 0 (Algorithm 1, line 2).
+    SingularMatrixError
+        ``Y^T Sigma_ll Y`` or the normal matrix is singular (Algorithm 1, line 7).
+    ConvergenceError
+        No convergence within ``maxiter`` (if ``raise_on_failure``), or the iteration produced
+        non-finite values.
+    """
+    if isinstance(g, (tuple, list)):
+        if len(g) != 3:
+            raise ShapeError("g must be a callable or a tuple (g, jac_x, jac_y)")
+        g, jx, jy = g
+        jac_x = jac_x if jac_x is not None else jx
+        jac_y = jac_y if jac_y is not None else jy
+    if linearize_at not in ("fitted", "observed"):
+        raise ValueError(f"linearize_at must be 'fitted' or 'observed', got {linearize_at!r}")
+    l_in = check_finite(l, "l")
+    if grouped is None:
+        grouped = l_in.ndim >= 2
+    ux = update_x or _add
+    uy = update_y or _add
+    res_fn = residual or _sub
+
+    # --- bring the dense model into the grouped form with one group --------------------------
+    if not grouped:
+        if l_in.ndim < 1:
+            raise ShapeError(f"l must have shape (..., N), got {l_in.shape}")
+        l_g = l_in[..., None, :]
+
+        def G_(x, y, f=g):
+            return np.asarray(f(x, y[..., 0, :]))[..., None, :]
+
+        def wrap1(f):
+            return None if f is None else (lambda x, y: np.asarray(f(x, y[..., 0, :]))[..., None,
+                                                                                        :, :])
+
+        g_, jx_, jy_ = G_, wrap1(jac_x), wrap1(jac_y)
+        def uy_(y, dy):
+            return np.asarray(uy(y[..., 0, :], dy[..., 0, :]))[..., None, :]
+
+        def res_(y, ll):
+            return np.asarray(res_fn(y[..., 0, :], ll[..., 0, :]))[..., None, :]
+
+        cov = check_covariance(cov_ll, None, "cov_ll")[..., None, :, :]
+        y0_ = None if y0 is None else np.asarray(y0, dtype=float)[..., None, :]
+        out = _ghm_grouped(g_, jx_, jy_, ux, uy_, res_, l_g, cov, x0, y0_, tol, maxiter, sigma_x,
+                           linearize_at, keep_history)
+        out.y = out.y[..., 0, :]
+        out.v = out.v[..., 0, :]
+        for h in out.history:
+            h["dy"] = h["dy"][..., 0, :]
+            h["y"] = h["y"][..., 0, :]
+        return _finish(out, raise_on_failure)
+
+    if l_in.ndim < 2:
+        raise ShapeError(f"grouped l must have shape (..., I, d), got {l_in.shape}")
+    I = l_in.shape[-2]
+    cov = check_covariance(cov_ll, None, "cov_ll")
+    e = cov.shape[-1]
+    # a 2-D covariance larger than one group's observation vector is the dense (I e, I e) one
+    if cov.ndim == 2 and I > 1 and e > l_in.shape[-1]:
+        if e % I:
+            raise ShapeError(f"dense cov_ll of size {e} is not a multiple of I = {I} groups")
+        # full covariance over all groups: one group of I*c constraints, block-diagonal Y^T
+        eg = e // I
+        B = l_in.shape[:-2]
+        d = l_in.shape[-1]
+
+        def split(y):
+            return y.reshape(y.shape[:-2] + (I, d))
+
+        def g_(x, y, f=g):
+            a = np.asarray(f(x, split(y)))
+            return a.reshape(a.shape[:-2] + (1, -1))
+
+        jx_ = None if jac_x is None else (
+            lambda x, y: (lambda a: a.reshape(a.shape[:-3] + (1, -1, a.shape[-1])))(
+                np.asarray(jac_x(x, split(y)))))
+
+        def jy_(x, y):
+            if jac_y is None:
+                return None
+            a = np.asarray(jac_y(x, split(y)))                     # (*B, I, c, eg)
+            c = a.shape[-2]
+            eye = np.eye(I)
+            big = np.einsum("...icf,ij->...icjf", a, eye)
+            return big.reshape(a.shape[:-3] + (1, I * c, I * eg))
+
+        def uy_(y, dy):
+            return np.asarray(uy(split(y), dy.reshape(dy.shape[:-2] + (I, eg)))).reshape(
+                y.shape)
+
+        def res_(y, ll):
+            r = np.asarray(res_fn(split(y), split(ll)))
+            return r.reshape(r.shape[:-2] + (1, I * eg))
+
+        l_g = l_in.reshape(B + (1, I * d))
+        y0_ = None if y0 is None else np.asarray(y0, dtype=float).reshape(B + (1, I * d))
+        out = _ghm_grouped(g_, jx_, jy_ if jac_y is not None else None, ux, uy_, res_, l_g,
+                           cov[..., None, :, :], x0, y0_, tol, maxiter, sigma_x, linearize_at,
+                           keep_history)
+        out.y = split(out.y)
+        out.v = out.v.reshape(out.v.shape[:-2] + (I, eg))
+        for h in out.history:
+            h["dy"] = h["dy"].reshape(h["dy"].shape[:-2] + (I, eg))
+            h["y"] = split(h["y"])
+        return _finish(out, raise_on_failure)
+
+    if cov.ndim == 2:
+        cov = cov[None]
+    out = _ghm_grouped(g, jac_x, jac_y, ux, uy, res_fn, l_in, cov, x0, y0, tol, maxiter,
+                       sigma_x, linearize_at, keep_history)
+    return _finish(out, raise_on_failure)
+
+
+def _finish(out, raise_on_failure):
+    if raise_on_failure and not np.all(out.converged):
+        n_bad = int(np.size(out.converged) - np.count_nonzero(out.converged))
+        err = ConvergenceError(
+            f"Gauss-Helmert iteration did not converge within {out.iterations} iterations "
+            f"({n_bad} of {np.size(out.converged)} problems); pass raise_on_failure=False to "
+            "get the last iterate")
+        err.result = out
+        raise err
+    return out
+
+
+def _ghm_grouped(g, jac_x, jac_y, ux, uy, res_fn, l, cov, x, y0, tol, maxiter, sigma_x,
+                 linearize_at, keep_history):
+    """Core iteration on grouped arrays: l (*B, I, d), cov broadcastable to (*B, I, e, e)."""
+    B = l.shape[:-2]
+    I = l.shape[-2]
+    e = cov.shape[-1]
+    sig_l = np.sqrt(np.diagonal(cov, axis1=-2, axis2=-1))        # (..., I, e)
+    y = l.copy() if y0 is None else np.array(y0, dtype=float)
+    fitted = linearize_at == "fitted"
+
+    def evaluate(x, y):
+        gv = np.asarray(g(x, y), dtype=float)
+        if gv.ndim < 2 or gv.shape[-2] != I:
+            raise ShapeError(f"g must return shape (..., {I}, c), got {gv.shape}")
+        c = gv.shape[-1]
+        gv = _check_out(gv, B + (I, c), "g")
+        if jac_x is not None:
+            A = np.asarray(jac_x(x, y), dtype=float)
+        else:
+            U0 = np.size(x) // max(int(np.prod(B)), 1) if isinstance(x, np.ndarray) else None
+            if U0 is None:
+                raise ShapeError("jac_x is required when x is not an array")
+            A = _numeric_jac_x(g, ux, x, y, U0)
+        if A.ndim < 3:
+            raise ShapeError(f"jac_x must return shape (..., {I}, {c}, U), got {A.shape}")
+        A = _check_out(A, B + (I, c, A.shape[-1]), "jac_x")
+        if jac_y is not None:
+            Bt = _check_out(jac_y(x, y), B + (I, c, e), "jac_y")
+        else:
+            Bt = _check_out(_numeric_jac_y(g, uy, x, y, e, B + (I,),
+                                           1e-4 * np.broadcast_to(sig_l, B + (I, e))),
+                            B + (I, c, e), "numeric jac_y")
+        return gv, A, Bt
+
+    def normal(gv, A, Bt, va):
+        cg = -gv + np.einsum("...ice,...ie->...ic", Bt, va)
+        S_gg = Bt @ cov @ _mT(Bt)
+        try:
+            np.linalg.cholesky(S_gg)
+        except np.linalg.LinAlgError:
+            raise SingularMatrixError(
+                "Sigma_gg = Y^T Sigma_ll Y is singular for some group: the constraints do not "
+                "depend on the observations independently (check jac_y)") from None
+        W = np.linalg.inv(S_gg)
+        AtW = _mT(A) @ W                                          # (*B, I, U, c)
+        Nm = np.sum(AtW @ A, axis=-3)
+        m = np.einsum("...iuc,...ic->...u", AtW, cg)
+        return cg, W, Nm, m
+
+    gv, A, Bt = evaluate(x, y)
+    c = gv.shape[-1]
+    U = A.shape[-1]
+    G = I * c
+    R = G - U
+    if R < 0:
+        raise InsufficientDataError(f"redundancy R = G - U = {G} - {U} < 0: not enough "
+                                    "constraints (Algorithm 1, line 2)")
+    history = []
+    converged = np.zeros(B, dtype=bool)
+    it = 0
+    dx = np.zeros(B + (U,))
+    while it < maxiter:
+        va = res_fn(y, l) if fitted else np.zeros(B + (I, e))
+        va = _check_out(va, B + (I, e), "residual")
+        cg, W, Nm, m = normal(gv, A, Bt, va)
+        Ninv = solve_spd(Nm, name="normal matrix N = X^T W_gg X")
+        dx = np.einsum("...uv,...v->...u", Ninv, m)
+        if not np.all(np.isfinite(dx)):
+            raise ConvergenceError("non-finite parameter corrections: the iteration diverged")
+        x = ux(x, dx)
+        it += 1
+        sx = np.sqrt(np.diagonal(Ninv, axis1=-2, axis2=-1)) if sigma_x is None else sigma_x
+        crit = np.max(np.abs(dx) / sx, axis=-1, initial=0.0)
+        if fitted:
+            k = np.einsum("...icd,...id->...ic", W,
+                          cg - np.einsum("...icu,...u->...ic", A, dx))
+            v_new = np.einsum("...ief,...icf,...ic->...ie", cov, Bt, k)
+            dy = v_new - va
+            y = uy(y, dy)
+            crit = np.maximum(crit, np.max(np.abs(dy) / sig_l, axis=(-2, -1)))
+        else:
+            dy = np.zeros(B + (I, e))
+        if keep_history:
+            history.append({"dx": np.copy(dx), "dy": np.copy(dy),
+                            "x": x.copy() if hasattr(x, "copy") else x, "y": np.copy(y)})
+        converged = np.asarray(crit < tol)
+        gv, A, Bt = evaluate(x, y)
+        if np.all(converged):
+            break
+
+    # --- final estimates and evaluation (Sect. 1.5.2.3) ---------------------------------------
+    if not fitted:
+        # fit the observations once with the Jacobians at (x_hat, l)
+        cg, W, Nm, m = normal(gv, A, Bt, np.zeros(B + (I, e)))
+        k = np.einsum("...icd,...id->...ic", W, cg)
+        v_lin = np.einsum("...ief,...icf,...ic->...ie", cov, Bt, k)
+        y = uy(l, v_lin)
+        gv_y = np.asarray(g(x, y), dtype=float)
+    else:
+        gv_y = gv
+    v = _check_out(res_fn(y, l), B + (I, e), "residual")
+    if fitted:
+        cg, W, Nm, m = normal(gv, A, Bt, v)
+    cov_x = solve_spd(Nm, name="normal matrix N = X^T W_gg X")
+    omega = np.sum(_quad(v, np.broadcast_to(cov, B + (I, e, e))), axis=-1)
+    omega_g = np.einsum("...ic,...icd,...id->...", cg, W, cg)
+    return GHMResult(x=x, cov_x=cov_x, sigma0_sq=_sigma0(omega, R), redundancy=R, y=y, v=v,
+                     omega=omega, iterations=it, converged=converged if B else bool(converged),
+                     omega_g=omega_g, constraint_residual=np.max(np.abs(gv_y), axis=(-2, -1)),
+                     history=history)
