@@ -1,0 +1,439 @@
+"""Tests of pcvnotes.motions: Tables 5.1/5.2 of Förstner's note 5 by finite differences, group laws,
+Monte Carlo checks (the counterparts of the seed's check_basics_* and check_simulated_*)."""
+
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+from scipy.linalg import expm
+from scipy.spatial.transform import Rotation
+
+from pcvnotes import lie, stats
+from pcvnotes import motions as mo
+from pcvnotes.errors import (
+    CovarianceError,
+    DegenerateGeometryError,
+    InsufficientDataError,
+    NotARotationError,
+    ShapeError,
+)
+
+REPS = ["s", "zeta"]
+
+
+def rand_motion(rng, shape=()):
+    return lie.motion_matrix(lie.so3_exp(rng.normal(size=shape + (3,))),
+                             2 * rng.normal(size=shape + (3,)))
+
+
+def rand_cov(rng, d=6, scale=1e-2):
+    A = rng.normal(size=(d, d)) * scale
+    return A @ A.T + np.eye(d) * scale**2 * 0.1
+
+
+def num_jac(f, n, h=1e-6):
+    cols = []
+    for k in range(n):
+        e = np.zeros(n)
+        e[k] = h
+        cols.append((f(e) - f(-e)) / (2 * h))
+    return np.stack(cols, -1)
+
+
+vec3 = st.lists(st.floats(-2.5, 2.5), min_size=3, max_size=3).map(np.array)
+vec3t = st.lists(st.floats(-5, 5), min_size=3, max_size=3).map(np.array)
+
+
+def motion_from(r, t):
+    return lie.motion_matrix(lie.so3_exp(r), t)
+
+
+# ---- check_basics: every Jacobian of Tables 5.1/5.2 against finite differences of exact ops
+
+
+@pytest.mark.parametrize("rep", REPS)
+def test_switching_jacobian_fd(rep):
+    rng = np.random.default_rng(1)
+    M = rand_motion(rng)
+    other = "s" if rep == "zeta" else "zeta"
+    J = num_jac(lambda x: mo.motion_deviation(mo.perturb_motion(M, x, rep), M, other), 6)
+    expected = mo.J_s_zeta(M[:3, 3]) if other == "s" else mo.J_zeta_s(M[:3, 3])
+    np.testing.assert_allclose(J, expected, atol=1e-8)
+    np.testing.assert_allclose(mo.J_s_zeta(M[:3, 3]) @ mo.J_zeta_s(M[:3, 3]), np.eye(6), atol=1e-14)
+
+
+@pytest.mark.parametrize("rep", REPS)
+def test_adjoint_fd(rep):
+    rng = np.random.default_rng(2)
+    M = rand_motion(rng)
+    Mi = lie.motion_inverse(M)
+    J = num_jac(lambda x: mo.motion_deviation(M @ mo.perturb_motion(np.eye(4), x, rep) @ Mi,
+                                              np.eye(4), rep), 6)
+    np.testing.assert_allclose(J, mo.adjoint(M, rep), atol=1e-8)
+    # right perturbation = left perturbation with the adjoint twist, (5.75)
+    x = 1e-7 * rng.normal(size=6)
+    lhs = M @ lie.se3_exp(x)
+    rhs = lie.se3_exp(mo.adjoint(M) @ x) @ M
+    np.testing.assert_allclose(lhs, rhs, atol=1e-13)
+
+
+@pytest.mark.parametrize("rep", REPS)
+def test_inverse_fd(rep):
+    rng = np.random.default_rng(3)
+    M = rand_motion(rng)
+    Mi = lie.motion_inverse(M)
+    J = num_jac(lambda x: mo.motion_deviation(lie.motion_inverse(mo.perturb_motion(M, x, rep)),
+                                              Mi, rep), 6)
+    np.testing.assert_allclose(J, mo.inverse_jacobian(M, rep), atol=1e-8)
+
+
+def test_inverse_s_is_minus_inverse_adjoint_and_zeta_is_not():
+    rng = np.random.default_rng(4)
+    M = rand_motion(rng)
+    Ad = mo.adjoint(M)
+    np.testing.assert_allclose(mo.inverse_jacobian(M, "s"), -np.linalg.inv(Ad), atol=1e-12)
+    assert not np.allclose(mo.inverse_jacobian(M, "zeta"), -np.linalg.inv(Ad), atol=1e-3)
+    # (5.74): the printed inverse of the adjoint is right
+    R, Z = M[:3, :3], M[:3, 3]
+    printed = np.block([[R.T, np.zeros((3, 3))], [R.T @ lie.skew(Z).T, R.T]])
+    np.testing.assert_allclose(printed, np.linalg.inv(Ad), atol=1e-12)
+
+
+@pytest.mark.parametrize("rep", REPS)
+def test_concatenation_fd(rep):
+    rng = np.random.default_rng(5)
+    M1, M2 = rand_motion(rng), rand_motion(rng)
+    J1, J2 = mo.concatenation_jacobians(M2, M1, rep)
+    F1 = num_jac(lambda x: mo.motion_deviation(M2 @ mo.perturb_motion(M1, x, rep), M2 @ M1, rep), 6)
+    F2 = num_jac(lambda x: mo.motion_deviation(mo.perturb_motion(M2, x, rep) @ M1, M2 @ M1, rep), 6)
+    np.testing.assert_allclose(F1, J1, atol=1e-8)
+    np.testing.assert_allclose(F2, J2, atol=1e-8)
+
+
+def test_concatenation_zeta_printed_5_8_is_wrong():
+    """(5.8) prints -S(R2^T Z1) drho2; (5.102) -S(R2 Z1) drho2 is right."""
+    rng = np.random.default_rng(6)
+    M1, M2 = rand_motion(rng), rand_motion(rng)
+    _, J2 = mo.concatenation_jacobians(M2, M1, "zeta")
+    R2, Z1 = M2[:3, :3], M1[:3, 3]
+    np.testing.assert_allclose(J2[3:, :3], -lie.skew(R2 @ Z1), atol=1e-12)
+    assert not np.allclose(J2[3:, :3], -lie.skew(R2.T @ Z1), atol=1e-3)
+
+
+@pytest.mark.parametrize("rep", REPS)
+def test_relative_fd(rep):
+    rng = np.random.default_rng(7)
+    M1, M2 = rand_motion(rng), rand_motion(rng)
+    M12 = lie.motion_inverse(M1) @ M2
+    J1, J2 = mo.relative_jacobians(M1, M2, rep)
+    F1 = num_jac(lambda x: mo.motion_deviation(
+        lie.motion_inverse(mo.perturb_motion(M1, x, rep)) @ M2, M12, rep), 6)
+    F2 = num_jac(lambda x: mo.motion_deviation(
+        lie.motion_inverse(M1) @ mo.perturb_motion(M2, x, rep), M12, rep), 6)
+    np.testing.assert_allclose(F1, J1, atol=1e-8)
+    np.testing.assert_allclose(F2, J2, atol=1e-8)
+
+
+def test_relative_equals_inverse_then_concatenation():
+    rng = np.random.default_rng(8)
+    for rep in REPS:
+        m1 = mo.UncertainMotion(rand_motion(rng), rand_cov(rng), rep)
+        m2 = mo.UncertainMotion(rand_motion(rng), rand_cov(rng), rep)
+        a = mo.relative(m1, m2)
+        b = mo.concatenate(m1.inverse(), m2)
+        np.testing.assert_allclose(a.M, b.M, atol=1e-12)
+        np.testing.assert_allclose(a.cov, b.cov, atol=1e-14)
+
+
+def test_rotation_jacobians_fd():
+    rng = np.random.default_rng(9)
+    R1, R2 = lie.so3_exp(rng.normal(size=3)), lie.so3_exp(rng.normal(size=3))
+    J = num_jac(lambda r: mo.rotation_deviation((lie.so3_exp(r) @ R1).T, R1.T), 3)
+    np.testing.assert_allclose(J, mo.rotation_inverse_jacobian(R1), atol=1e-8)
+    A, B = mo.rotation_concatenation_jacobians(R2, R1)
+    F = num_jac(lambda r: mo.rotation_deviation(R2 @ lie.so3_exp(r) @ R1, R2 @ R1), 3)
+    np.testing.assert_allclose(F, A, atol=1e-8)
+    np.testing.assert_allclose(B, np.eye(3))
+    A, B = mo.rotation_relative_jacobians(R1, R2)
+    F = num_jac(lambda r: mo.rotation_deviation((lie.so3_exp(r) @ R1).T @ R2, R1.T @ R2), 3)
+    np.testing.assert_allclose(F, A, atol=1e-8)
+    np.testing.assert_allclose(B, R1.T, atol=1e-15)
+
+
+def test_small_motion_zeta():
+    rng = np.random.default_rng(10)
+    M = rand_motion(rng)
+    z = rng.normal(size=6)
+    np.testing.assert_allclose(mo.small_motion_zeta(z, M[:3, 3]) @ M,
+                               mo.perturb_motion(M, z, "zeta"), atol=1e-12)
+
+
+# ---- group laws and round trips (hypothesis)
+
+
+@settings(max_examples=40, deadline=None)
+@given(vec3, vec3t, vec3, vec3t)
+def test_deviation_inverts_perturbation(r, t, a, b):
+    M = motion_from(r, t)
+    x = np.concatenate([0.3 * a, b])
+    for rep in REPS:
+        np.testing.assert_allclose(mo.motion_deviation(mo.perturb_motion(M, x, rep), M, rep), x,
+                                   atol=1e-8)
+
+
+@settings(max_examples=30, deadline=None)
+@given(vec3, vec3t, vec3, vec3t)
+def test_uncertain_inverse_is_involution(r1, t1, r2, t2):
+    rng = np.random.default_rng(0)
+    for rep in REPS:
+        m = mo.UncertainMotion(motion_from(r1, t1), rand_cov(rng), rep)
+        mm = m.inverse().inverse()
+        np.testing.assert_allclose(mm.M, m.M, atol=1e-10)
+        np.testing.assert_allclose(mm.cov, m.cov, atol=1e-12)
+
+
+@settings(max_examples=30, deadline=None)
+@given(vec3, vec3t, vec3, vec3t)
+def test_to_round_trip_and_propagation_commutes(r1, t1, r2, t2):
+    """Propagating in zeta and converting equals converting and propagating in s."""
+    rng = np.random.default_rng(0)
+    L = rng.normal(size=(12, 12)) * 1e-2
+    S11, S22, C = mo.split_joint_covariance(L @ L.T)
+    m1 = mo.UncertainMotion(motion_from(r1, t1), S11, "zeta")
+    m2 = mo.UncertainMotion(motion_from(r2, t2), S22, "zeta")
+    Cs = mo.J_s_zeta(m1.Z) @ C @ mo.J_s_zeta(m2.Z).T
+    np.testing.assert_allclose(m1.to("s").to("zeta").cov, m1.cov, atol=1e-13)
+    for z, s in ((mo.concatenate(m2, m1, C, "zeta").to("s"),
+                  mo.concatenate(m2.to("s"), m1.to("s"), Cs, "s")),
+                 (mo.relative(m1, m2, C, "zeta").to("s"),
+                  mo.relative(m1.to("s"), m2.to("s"), Cs, "s"))):
+        np.testing.assert_allclose(z.M, s.M, atol=1e-12)
+        np.testing.assert_allclose(z.cov, s.cov, atol=1e-11 * (1 + np.abs(s.cov).max()))
+    zi = m1.inverse().to("s")
+    si = m1.to("s").inverse()
+    np.testing.assert_allclose(zi.cov, si.cov, atol=1e-11 * (1 + np.abs(si.cov).max()))
+
+
+def test_correlated_pair_mixed_representations():
+    rng = np.random.default_rng(11)
+    L = rng.normal(size=(12, 12)) * 1e-2
+    cov = L @ L.T
+    M1, M2 = rand_motion(rng), rand_motion(rng)
+    S11, S22, S12 = mo.split_joint_covariance(cov)
+    np.testing.assert_allclose(mo.joint_covariance(S11, S22, S12), cov)
+    z1, z2 = mo.UncertainMotion(M1, S11, "zeta"), mo.UncertainMotion(M2, S22, "zeta")
+    ref = mo.relative(z1, z2, S12, "s")
+    s1, s2 = z1.to("s"), z2.to("s")
+    S12s = mo.J_s_zeta(M1[:3, 3]) @ S12 @ mo.J_s_zeta(M2[:3, 3]).T
+    np.testing.assert_allclose(mo.relative(s1, s2, S12s).cov, ref.cov, atol=1e-14)
+    # mixed: m1 in s, m2 in zeta
+    S12m = mo.J_s_zeta(M1[:3, 3]) @ S12
+    np.testing.assert_allclose(mo.relative(s1, z2, S12m, "s").cov, ref.cov, atol=1e-14)
+    # an impossible cross covariance is rejected
+    with pytest.raises(CovarianceError):
+        mo.relative(z1, z2, 10 * np.eye(6) + S12)
+
+
+def test_batched_propagation_matches_single():
+    rng = np.random.default_rng(12)
+    n = 7
+    M1, M2 = rand_motion(rng, (n,)), rand_motion(rng, (n,))
+    C1 = np.stack([rand_cov(rng) for _ in range(n)])
+    C2 = np.stack([rand_cov(rng) for _ in range(n)])
+    for rep in REPS:
+        b = mo.concatenate(mo.UncertainMotion(M2, C2, rep), mo.UncertainMotion(M1, C1, rep))
+        r = mo.relative(mo.UncertainMotion(M1, C1, rep), mo.UncertainMotion(M2, C2, rep))
+        i = mo.UncertainMotion(M1, C1, rep).inverse()
+        for k in range(n):
+            bk = mo.concatenate(mo.UncertainMotion(M2[k], C2[k], rep),
+                                mo.UncertainMotion(M1[k], C1[k], rep))
+            rk = mo.relative(mo.UncertainMotion(M1[k], C1[k], rep),
+                             mo.UncertainMotion(M2[k], C2[k], rep))
+            np.testing.assert_allclose(b.cov[k], bk.cov, atol=1e-15)
+            np.testing.assert_allclose(r.cov[k], rk.cov, atol=1e-15)
+            np.testing.assert_allclose(i.cov[k],
+                                       mo.UncertainMotion(M1[k], C1[k], rep).inverse().cov,
+                                       atol=1e-15)
+
+
+# ---- closed forms against scipy
+
+
+@settings(max_examples=40, deadline=None)
+@given(vec3, vec3t)
+def test_closed_form_exp_against_expm(r, t):
+    s = np.concatenate([r, t])
+    np.testing.assert_allclose(lie.se3_exp(s), expm(lie.se3_hat(s)), atol=1e-11)
+    np.testing.assert_allclose(lie.so3_exp(r), expm(lie.skew(r)), atol=1e-12)
+
+
+@pytest.mark.parametrize("axes", ["xyz", "zyx", "zxz", "xyx", "yzx"])
+def test_euler_matrix_and_jacobian(axes):
+    rng = np.random.default_rng(13)
+    a = rng.uniform(-1.2, 1.2, size=3)
+    np.testing.assert_allclose(mo.euler_matrix(a, axes),
+                               Rotation.from_euler(axes, a).as_matrix(), atol=1e-14)
+    F = num_jac(lambda d: mo.rotation_deviation(mo.euler_matrix(a + d, axes),
+                                                mo.euler_matrix(a, axes)), 3)
+    J = mo.euler_jacobian(a, axes)
+    np.testing.assert_allclose(F, J, atol=1e-8)
+    proper = axes[0] == axes[2]
+    expected = np.abs(np.sin(a[1])) if proper else np.abs(np.cos(a[1]))
+    np.testing.assert_allclose(abs(np.linalg.det(J)), expected, atol=1e-12)
+    np.testing.assert_allclose(mo.euler_jacobian_inv(a, axes) @ J, np.eye(3), atol=1e-12)
+
+
+def test_gimbal_lock_is_reported():
+    with pytest.raises(DegenerateGeometryError, match="gimbal lock"):
+        mo.euler_jacobian_inv([0.3, np.pi / 2, -0.2], "xyz")
+    with pytest.raises(DegenerateGeometryError):
+        mo.euler_jacobian_inv([0.3, 0.0, -0.2], "zxz")
+    with pytest.raises(ValueError):
+        mo.euler_matrix([0, 0, 0], "xxy")
+
+
+def test_euler_covariance_round_trip():
+    a = np.array([0.2, -0.4, 1.0])
+    C = np.diag([1e-4, 2e-4, 3e-4])
+    q = mo.UncertainRotation.from_euler(a, C, "xyz")
+    np.testing.assert_allclose(q.euler_covariance(a, "xyz"), C, atol=1e-16)
+
+
+# ---- check_simulated: Monte Carlo covariance tests (fixed seeds, alpha = 0.001)
+
+
+@pytest.mark.parametrize("rep", REPS)
+def test_simulated_concatenation_and_relative(rep):
+    rng = np.random.default_rng(14)
+    M1, M2 = rand_motion(rng), rand_motion(rng)
+    L = rng.normal(size=(12, 12)) * 1e-3  # small: the second-order bias stays undetectable
+    joint = L @ L.T
+    S11, S22, S12 = mo.split_joint_covariance(joint)
+    m1, m2 = mo.UncertainMotion(M1, S11, rep), mo.UncertainMotion(M2, S22, rep)
+    K = 4000
+    x = rng.multivariate_normal(np.zeros(12), joint, size=K)
+    A = mo.perturb_motion(M1, x[:, :6], rep)
+    B = mo.perturb_motion(M2, x[:, 6:], rep)
+    for pred, samples in ((mo.concatenate(m2, m1, S12), B @ A),
+                          (mo.relative(m1, m2, S12), lie.motion_inverse(A) @ B),
+                          (m1.inverse(), lie.motion_inverse(A))):
+        _, dev = mo.empirical_twist_covariance(samples, pred.M, rep)
+        assert stats.test_covariance(dev, pred.cov, mean=np.zeros(6)).accepted
+        assert stats.test_mean(dev, np.zeros(6), pred.cov).accepted
+    # power: ignoring the correlation is detected
+    wrong = mo.relative(m1, m2)
+    _, dev = mo.empirical_twist_covariance(lie.motion_inverse(A) @ B, wrong.M, rep)
+    assert not stats.test_covariance(dev, wrong.cov, mean=np.zeros(6)).accepted
+
+
+def test_simulated_rotation_concatenation():
+    rng = np.random.default_rng(15)
+    R1, R2 = lie.so3_exp(rng.normal(size=3)), lie.so3_exp(rng.normal(size=3))
+    L = rng.normal(size=(6, 6)) * 5e-3
+    joint = L @ L.T
+    q1 = mo.UncertainRotation(R1, joint[:3, :3])
+    q2 = mo.UncertainRotation(R2, joint[3:, 3:])
+    x = rng.multivariate_normal(np.zeros(6), joint, size=4000)
+    A, B = mo.perturb_rotation(R1, x[:, :3]), mo.perturb_rotation(R2, x[:, 3:])
+    c = mo.concatenate_rotations(q2, q1, joint[:3, 3:])
+    r = mo.relative_rotations(q1, q2, joint[:3, 3:])
+    for pred, samples in ((c, B @ A), (r, np.swapaxes(A, -1, -2) @ B), (q1.inverse(),
+                                                                         np.swapaxes(A, -1, -2))):
+        dev = mo.rotation_deviation(samples, pred.R)
+        assert stats.test_covariance(dev, pred.cov, mean=np.zeros(3)).accepted
+
+
+def test_sampling_reproduces_covariance():
+    rng = np.random.default_rng(16)
+    for rep in REPS:
+        m = mo.UncertainMotion(rand_motion(rng), rand_cov(rng, scale=1e-2), rep)
+        S = m.sample(5000, rng)
+        assert S.shape == (5000, 4, 4)
+        C, dev = mo.empirical_twist_covariance(S, m.M, rep)
+        assert stats.test_covariance(dev, m.cov, mean=np.zeros(6)).accepted
+
+
+def test_motivating_example_other_representation_rejected():
+    """(5.5): simulate in zeta, read in s: rotation agrees, translation is rejected."""
+    rng = np.random.default_rng(17)
+    M = lie.motion_matrix(lie.so3_exp([0.4, -0.2, 0.9]), [2.0, -1.0, 3.0])
+    m = mo.UncertainMotion(M, np.diag([0.01] * 3 + [0.02] * 3) ** 2, "zeta")
+    S = m.sample(2000, rng)
+    _, dz = mo.empirical_twist_covariance(S, M, "zeta")
+    _, ds = mo.empirical_twist_covariance(S, M, "s")
+    np.testing.assert_allclose(dz[:, :3], ds[:, :3], atol=1e-15)
+    assert not stats.test_covariance(ds[:, 3:], m.cov[3:, 3:], mean=np.zeros(3)).accepted
+    assert stats.test_covariance(ds, m.to("s").cov, mean=np.zeros(6)).accepted
+
+
+@pytest.mark.parametrize("rep", REPS)
+def test_estimate_motion(rep):
+    rng = np.random.default_rng(18)
+    X = rng.normal(size=(8, 3))
+    M = lie.motion_matrix(lie.so3_exp([0.5, 0.2, -1.1]), [1.0, -2.0, 0.5])
+    cov = np.diag([0.01, 0.02, 0.015]) ** 2
+    K = 1500
+    Y = X @ M[:3, :3].T + M[:3, 3] + rng.multivariate_normal(np.zeros(3), cov, size=(K, 8))
+    est = mo.estimate_motion(X, Y, cov, rep)
+    assert est.redundancy == 18
+    assert est.motion.M.shape == (K, 4, 4)
+    _, dev = mo.empirical_twist_covariance(est.motion.M, M, rep)
+    theo = mo.estimate_motion(X, X @ M[:3, :3].T + M[:3, 3], cov, rep).motion.cov
+    assert stats.test_covariance(dev, theo, mean=np.zeros(6)).accepted
+    assert stats.test_mean(dev, np.zeros(6), theo).accepted
+    assert stats.test_variance_factor(est.sigma0_sq, est.redundancy).accepted
+    # normal matrices of (5.146) are related by J_zeta_s
+    other = "zeta" if rep == "s" else "s"
+    N_o = mo.estimate_motion(X, X @ M[:3, :3].T + M[:3, 3], cov, other).normal_matrix
+    N_r = mo.estimate_motion(X, X @ M[:3, :3].T + M[:3, 3], cov, rep).normal_matrix
+    J = mo.J_zeta_s(M[:3, 3]) if rep == "s" else mo.J_s_zeta(M[:3, 3])
+    np.testing.assert_allclose(N_r, J.T @ N_o @ J, rtol=1e-9, atol=1e-6)
+
+
+def test_estimate_motion_single_and_closed_form():
+    rng = np.random.default_rng(19)
+    X = rng.normal(size=(5, 3))
+    M = rand_motion(rng)
+    Y = X @ M[:3, :3].T + M[:3, 3]
+    np.testing.assert_allclose(mo.motion_from_points_closed_form(X, Y), M, atol=1e-12)
+    est = mo.estimate_motion(X, Y + 1e-3 * rng.normal(size=Y.shape), 1e-6 * np.eye(3))
+    assert est.motion.M.shape == (4, 4)
+    R_sp, _ = Rotation.align_vectors(Y - Y.mean(0), X - X.mean(0))
+    np.testing.assert_allclose(R_sp.as_matrix(), M[:3, :3], atol=5e-3)
+
+
+def test_bad_input():
+    rng = np.random.default_rng(20)
+    M = rand_motion(rng)
+    with pytest.raises(ValueError):
+        mo.UncertainMotion(M, np.eye(6), "t")
+    with pytest.raises(CovarianceError):
+        mo.UncertainMotion(M, -np.eye(6))
+    with pytest.raises(ShapeError):
+        mo.UncertainMotion(M, np.eye(5))
+    with pytest.raises(NotARotationError):
+        mo.UncertainMotion(2 * np.eye(4), np.eye(6))
+    X = np.array([[0, 0, 0], [1, 1, 1], [2, 2, 2.0]])
+    with pytest.raises(DegenerateGeometryError):
+        mo.estimate_motion(X, X, np.eye(3))
+    with pytest.raises(InsufficientDataError):
+        mo.estimate_motion(X[:2], X[:2], np.eye(3))
+    with pytest.raises(TypeError):
+        mo.UncertainMotion(M, np.eye(6)).sample(3, 42)
+
+
+def test_ray_pose_covariance_gauge():
+    """The free network has a 7-dof datum; the covariance is invariant to the point layout order,
+    and the s and zeta versions are related by J_s_zeta per camera."""
+    R = np.stack([np.eye(3), np.eye(3)])
+    Z = np.array([[0, 0, 3.0], [0, 0, 2.0]])
+    ang = np.arange(6) * np.pi / 3
+    P = np.stack([0.4 * np.cos(ang), 0.4 * np.sin(ang), 0.15 * (-1.0) ** np.arange(6)], -1)
+    Cz, red = mo.ray_pose_covariance(R, Z, P, 1e-4, "zeta")
+    Cs, _ = mo.ray_pose_covariance(R, Z, P, 1e-4, "s")
+    assert red == 24 - (12 + 18 - 7)
+    J = np.zeros((12, 12))
+    J[:6, :6], J[6:, 6:] = mo.J_s_zeta(Z[0]), mo.J_s_zeta(Z[1])
+    np.testing.assert_allclose(J @ Cz @ J.T, Cs, rtol=1e-6, atol=1e-14)
+    Cz2, _ = mo.ray_pose_covariance(R, Z, P[::-1], 1e-4, "zeta")
+    np.testing.assert_allclose(Cz2, Cz, rtol=1e-6, atol=1e-14)
