@@ -75,7 +75,8 @@ def _coefficients(theta):
     safe = np.where(small, 1.0, theta)
     a = np.where(small, 1 - t2 / 6 + t2**2 / 120 - t2**3 / 5040, np.sin(safe) / safe)
     b = np.where(small, 0.5 - t2 / 24 + t2**2 / 720 - t2**3 / 40320, (1 - np.cos(safe)) / safe**2)
-    c = np.where(small, 1 / 6 - t2 / 120 + t2**2 / 5040 - t2**3 / 362880, (safe - np.sin(safe)) / safe**3)
+    c = np.where(small, 1 / 6 - t2 / 120 + t2**2 / 5040 - t2**3 / 362880,
+                 (safe - np.sin(safe)) / safe**3)
     return a, b, c
 
 
@@ -115,8 +116,8 @@ def so3_log(R):
 
     The angle is taken from ``atan2(|w|, (tr R - 1)/2)`` with ``w = vee(R)``, accurate at every
     angle. For angles above pi/2 the axis is read from the symmetric part
-    ``(R + R^T)/2 = cos(t) I + (1 - cos t) a a^T``, since ``w = sin(t) a`` vanishes at pi. At exactly
-    pi, ``r`` and ``-r`` are the same rotation; either may be returned.
+    ``(R + R^T)/2 = cos(t) I + (1 - cos t) a a^T``, since ``w = sin(t) a`` vanishes at pi. At
+    exactly pi, ``r`` and ``-r`` are the same rotation; either may be returned.
 
     Parameters
     ----------
@@ -207,7 +208,7 @@ def se3_vee(X):
 
 
 def motion_matrix(R, T):
-    """Homogeneous 4x4 motion ``[[R, T], [0, 1]]`` from rotations (..., 3, 3) and translations (..., 3)."""
+    """Homogeneous motion ``[[R, T], [0, 1]]`` (..., 4, 4) from R (..., 3, 3) and T (..., 3)."""
     R = check_matrices(R, (3, 3), "R")
     T = check_vectors(T, 3, "T")
     shape = np.broadcast_shapes(R.shape[:-2], T.shape[:-1])
@@ -234,7 +235,9 @@ def motion_inverse(M):
 
 
 def se3_exp(s):
-    """Motion ``M = exp(hat(s)) = [[R(r), V(r) t], [0, 1]]`` of the twist ``s = (r, t)`` (note 5, (5.56)).
+    """Motion ``M = exp(hat(s)) = [[R(r), V(r) t], [0, 1]]`` of the twist ``s = (r, t)``.
+
+    Note 5, (5.56).
 
     Parameters
     ----------
@@ -250,7 +253,7 @@ def se3_exp(s):
 
 
 def se3_log(M):
-    """Twist ``s = (r, t)`` with ``se3_exp(s) = M``, rotation angle in ``[0, pi]``, shape (..., 6)."""
+    """Twist ``s = (r, t)`` (..., 6) with ``se3_exp(s) = M``, rotation angle in ``[0, pi]``."""
     M = _check_motion(M)
     r = so3_log(M[..., :3, :3])
     t = (so3_left_jacobian_inv(r) @ M[..., :3, 3, None])[..., 0]

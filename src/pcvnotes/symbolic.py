@@ -39,7 +39,7 @@ def is_identity(lhs, rhs):
 
 
 def assert_identity(lhs, rhs, msg=""):
-    """Assert that ``lhs - rhs`` simplifies to zero; otherwise raise AssertionError with the residual.
+    """Assert that ``lhs - rhs`` simplifies to zero, else raise AssertionError with the residual.
 
     This is how the book checks a derivation mechanically instead of only displaying it.
     """

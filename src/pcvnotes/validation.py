@@ -34,7 +34,7 @@ def check_vectors(x, dim, name="x"):
 
 
 def check_matrices(a, shape, name="A"):
-    """Return ``a`` as a float array of shape ``(..., *shape)``; ``None`` in ``shape`` matches any length."""
+    """Return ``a`` as a float array ``(..., *shape)``; ``None`` in ``shape`` matches any length."""
     arr = check_finite(a, name)
     k = len(shape)
     if arr.ndim < k or any(s is not None and s != t for s, t in zip(shape, arr.shape[-k:])):
@@ -44,7 +44,7 @@ def check_matrices(a, shape, name="A"):
 
 
 def check_covariance(cov, dim=None, name="cov", semidefinite=False, rtol=1e-9):
-    """Return ``cov`` as a float array of symmetric positive (semi)definite matrices ``(..., U, U)``.
+    """Return ``cov`` as float symmetric positive (semi)definite matrices ``(..., U, U)``.
 
     Parameters
     ----------
@@ -52,7 +52,7 @@ def check_covariance(cov, dim=None, name="cov", semidefinite=False, rtol=1e-9):
     dim : int, optional
         Required size U.
     semidefinite : bool
-        Accept singular matrices (eigenvalues >= -rtol * largest) instead of requiring Cholesky to work.
+        Accept singular matrices (eigenvalues >= -rtol * largest) instead of requiring Cholesky.
     rtol : float
         Relative tolerance of the symmetry check and of the semidefinite eigenvalue check.
 

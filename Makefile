@@ -1,0 +1,88 @@
+# pcvnotes: `make book` builds the HTML book, `make test` proves it. Both set up .venv first.
+SHELL := /bin/bash
+.SHELLFLAGS := -eu -o pipefail -c
+.DEFAULT_GOAL := help
+
+PYTHON ?= $(shell command -v python3.11 || command -v python3)
+VENV := .venv
+BIN := $(VENV)/bin
+STAMP := $(VENV)/.installed
+NB_BUILD := _build/notebooks
+# chapters are the MyST notebooks under notes/ (files with a jupytext header)
+CHAPTERS := $(shell grep -rl --include='*.md' '^jupytext:' notes | sort)
+JOBS ?= 2
+
+.PHONY: help env book test unit notebooks chapter execute lint student serve bench check-render clean
+
+help:
+	@echo "make book     build the HTML book into _build/html (warnings are errors)"
+	@echo "make test     unit tests + every chapter run as a test (nbval)"
+	@echo "make chapter CHAPTER=notes/04_motions/motions.md   run one chapter as a test"
+	@echo "make lint     ruff over src, tests, notes' code"
+	@echo "make student  the book with solutions hidden, into _build/student/html"
+	@echo "make bench    benchmarks (pytest-benchmark)"
+	@echo "make serve    serve _build/html on http://localhost:8000"
+	@echo "make clean    remove build products (keeps .venv)"
+
+# The environment is rebuilt when environment.txt or pyproject.toml is newer than the stamp.
+$(STAMP): environment.txt pyproject.toml
+	@test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
+	$(BIN)/python -m pip install --quiet --upgrade pip
+	$(BIN)/python -m pip install --quiet -r environment.txt
+	$(BIN)/python -m pip install --quiet --no-deps -e .
+	@touch $(STAMP)
+
+env: $(STAMP)
+
+book: $(STAMP)
+	$(BIN)/jupyter-book build . -W -n --keep-going
+	@echo "The book is at file://$(CURDIR)/_build/html/index.html (or: make serve)"
+
+student: $(STAMP)
+	@mkdir -p _build/student
+	sed 's/^\(    hide_solutions:\) false/\1 true/' _config.yml > _build/student/_config.yml
+	grep -q 'hide_solutions: true' _build/student/_config.yml
+	$(BIN)/jupyter-book build . --config _build/student/_config.yml --path-output _build/student -W -n --keep-going
+	@echo "The student edition is at file://$(CURDIR)/_build/student/_build/html/index.html"
+
+# Chapters as notebooks for nbval; stale ones are removed so a deleted chapter cannot linger.
+notebooks: $(STAMP)
+	@test -n "$(CHAPTERS)" || { echo "no chapters found under notes/"; exit 1; }
+	@rm -rf $(NB_BUILD) && mkdir -p $(NB_BUILD)
+	@for ch in $(CHAPTERS); do \
+	  out=$(NB_BUILD)/$${ch%.md}.ipynb; mkdir -p $$(dirname $$out); \
+	  $(BIN)/jupytext --quiet --to ipynb --output $$out $$ch; \
+	done
+	@echo "$(words $(CHAPTERS)) chapters converted into $(NB_BUILD)"
+
+test: notebooks
+	$(BIN)/pytest -n $(JOBS) --dist loadscope tests $(NB_BUILD) --nbval-lax --nbval-current-env -p no:cacheprovider
+	@if command -v chromium >/dev/null 2>&1 && test -f _build/html/index.html; then \
+	  $(BIN)/python .ci/check_rendered_book.py _build/html; \
+	else echo "(rendered-book check skipped: needs chromium and a built book, see .ci/run)"; fi
+
+unit: $(STAMP)
+	$(BIN)/pytest -n $(JOBS) tests
+
+chapter: $(STAMP)
+	@test -n "$(CHAPTER)" || { echo "usage: make chapter CHAPTER=notes/<folder>/<name>.md"; exit 2; }
+	@mkdir -p $(NB_BUILD)/single
+	$(BIN)/jupytext --quiet --to ipynb --output $(NB_BUILD)/single/$$(basename $(CHAPTER) .md).ipynb $(CHAPTER)
+	$(BIN)/pytest --nbval-lax --nbval-current-env -p no:cacheprovider $(NB_BUILD)/single/$$(basename $(CHAPTER) .md).ipynb
+
+execute: book
+
+lint: $(STAMP)
+	$(BIN)/ruff check src tests .ci book/_ext benchmarks
+
+bench: $(STAMP)
+	$(BIN)/pytest benchmarks --benchmark-enable --benchmark-only -p no:cacheprovider
+
+check-render: $(STAMP)
+	$(BIN)/python .ci/check_rendered_book.py _build/html
+
+serve:
+	$(BIN)/python -m http.server --directory _build/html 8000
+
+clean:
+	rm -rf _build build .pytest_cache .ruff_cache .hypothesis .benchmarks

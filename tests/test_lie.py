@@ -1,0 +1,172 @@
+"""Unit and property tests of pcvnotes.lie: closed forms against expm, round trips, group laws,
+and the behaviour at angle 0 and pi."""
+
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+from hypothesis.extra.numpy import arrays
+from scipy.linalg import expm, logm
+
+from pcvnotes import NotARotationError, ShapeError, SingularMatrixError, lie
+
+finite = st.floats(-1e3, 1e3, allow_nan=False, allow_infinity=False)
+vec3 = arrays(float, 3, elements=st.floats(-3, 3))
+twist = arrays(float, 6, elements=st.floats(-3, 3))
+
+
+def rotvec_with_angle(rng, angles):
+    axis = rng.normal(size=(len(angles), 3))
+    axis /= np.linalg.norm(axis, axis=1, keepdims=True)
+    return np.asarray(angles)[:, None] * axis
+
+
+ANGLES = [0.0, 1e-12, 1e-8, 1e-5, 1e-3, 0.00999, 0.01, 0.01001, 0.3, 1.0, 2.0, 3.0,
+          np.pi - 1e-3, np.pi - 1e-6, np.pi - 1e-9, np.pi]
+
+
+def test_skew_is_cross_product():
+    rng = np.random.default_rng(0)
+    v, w = rng.normal(size=(2, 10, 3))
+    assert np.allclose(lie.skew(v) @ w[..., None], np.cross(v, w)[..., None])
+    assert np.allclose(lie.vee(lie.skew(v)), v)
+    assert np.allclose(lie.skew(v), -np.swapaxes(lie.skew(v), -1, -2))
+
+
+def test_exp_matches_expm_at_all_angles():
+    r = rotvec_with_angle(np.random.default_rng(1), ANGLES)
+    R = lie.so3_exp(r)
+    for ri, Ri in zip(r, R):
+        assert np.abs(Ri - expm(lie.skew(ri))).max() < 1e-14
+
+
+def test_log_inverts_exp_near_zero_and_pi():
+    r = rotvec_with_angle(np.random.default_rng(2), ANGLES)
+    R = lie.so3_exp(r)
+    back = lie.so3_log(R)
+    assert np.abs(lie.so3_exp(back) - R).max() < 1e-14
+    # below pi the rotation vector itself is recovered, to relative precision
+    below = np.array(ANGLES) < np.pi - 1e-7
+    err = np.linalg.norm(back[below] - r[below], axis=1)
+    assert np.all(err <= 1e-14 * np.maximum(1, np.linalg.norm(r[below], axis=1)) + 1e-15)
+    assert np.allclose(np.linalg.norm(back, axis=1), ANGLES, atol=1e-12, rtol=0)
+
+
+def test_log_at_exactly_pi_is_a_half_turn():
+    for axis in np.eye(3):
+        R = lie.so3_exp(np.pi * axis)
+        r = lie.so3_log(R)
+        assert np.isclose(np.linalg.norm(r), np.pi)
+        assert np.allclose(np.abs(r), np.pi * axis)
+
+
+def test_left_jacobian_is_derivative_of_exp():
+    """V(r) = sum_k S(r)^k/(k+1)!, i.e. the integral of R(s r) over s in [0, 1]."""
+    rng = np.random.default_rng(3)
+    r = rotvec_with_angle(rng, [1e-6, 0.5, 2.0, 3.1])
+    s = np.linspace(0, 1, 2001)
+    for ri in r:
+        Rs = lie.so3_exp(s[:, None] * ri)
+        integral = np.trapezoid(Rs, s, axis=0)
+        assert np.abs(lie.so3_left_jacobian(ri) - integral).max() < 1e-6
+
+
+def test_left_jacobian_inverse():
+    r = rotvec_with_angle(np.random.default_rng(4), ANGLES)
+    prod = lie.so3_left_jacobian(r) @ lie.so3_left_jacobian_inv(r)
+    assert np.abs(prod - np.eye(3)).max() < 1e-13
+    with pytest.raises(SingularMatrixError):
+        lie.so3_left_jacobian_inv([2 * np.pi, 0, 0])
+
+
+def test_se3_exp_matches_expm_and_log_inverts():
+    rng = np.random.default_rng(5)
+    s = rng.normal(size=(50, 6))
+    M = lie.se3_exp(s)
+    for si, Mi in zip(s, M):
+        assert np.abs(Mi - expm(lie.se3_hat(si))).max() < 1e-12
+    small = s[np.linalg.norm(s[:, :3], axis=1) < np.pi]
+    assert np.abs(lie.se3_log(lie.se3_exp(small)) - small).max() < 1e-12
+    assert np.allclose(lie.se3_vee(lie.se3_hat(s)), s)
+
+
+def test_se3_log_matches_logm():
+    rng = np.random.default_rng(6)
+    s = rng.normal(size=(10, 6)) * 0.7
+    for si in s:
+        assert np.allclose(lie.se3_hat(lie.se3_log(lie.se3_exp(si))),
+                           logm(lie.se3_exp(si)).real, atol=1e-10)
+
+
+def test_adjoint_conjugates_twists():
+    rng = np.random.default_rng(7)
+    M = lie.se3_exp(rng.normal(size=(20, 6)))
+    s = rng.normal(size=(20, 6))
+    lhs = M @ lie.se3_hat(s) @ lie.motion_inverse(M)
+    rhs = lie.se3_hat((lie.se3_adjoint(M) @ s[..., None])[..., 0])
+    assert np.abs(lhs - rhs).max() < 1e-12
+    # exp(Ad s) = M exp(s) M^-1
+    assert np.allclose(lie.se3_exp((lie.se3_adjoint(M) @ s[..., None])[..., 0]),
+                       M @ lie.se3_exp(s) @ lie.motion_inverse(M))
+
+
+def test_batching_broadcasts():
+    rng = np.random.default_rng(8)
+    r = rng.normal(size=(4, 5, 3))
+    assert lie.so3_exp(r).shape == (4, 5, 3, 3)
+    assert lie.so3_log(lie.so3_exp(r)).shape == (4, 5, 3)
+    assert lie.se3_exp(rng.normal(size=(2, 3, 6))).shape == (2, 3, 4, 4)
+    assert lie.motion_matrix(np.eye(3), rng.normal(size=(7, 3))).shape == (7, 4, 4)
+
+
+@settings(max_examples=200, deadline=None)
+@given(vec3, vec3)
+def test_rotation_group_laws(a, b):
+    Ra, Rb = lie.so3_exp(a), lie.so3_exp(b)
+    assert np.allclose(Ra.T @ Ra, np.eye(3), atol=1e-12)
+    assert np.isclose(np.linalg.det(Ra), 1.0)
+    # inverse: R(-r) = R(r)^T; the log of a product is a rotation vector of that product
+    assert np.allclose(lie.so3_exp(-a), Ra.T, atol=1e-12)
+    Rab = Ra @ Rb
+    assert np.allclose(lie.so3_exp(lie.so3_log(Rab)), Rab, atol=1e-11)
+    assert np.linalg.norm(lie.so3_log(Rab)) <= np.pi + 1e-12
+
+
+@settings(max_examples=200, deadline=None)
+@given(twist, twist)
+def test_motion_group_laws(a, b):
+    Ma, Mb = lie.se3_exp(a), lie.se3_exp(b)
+    assert np.allclose(lie.motion_inverse(Ma) @ Ma, np.eye(4), atol=1e-10)
+    assert np.allclose(lie.se3_exp(-a), lie.motion_inverse(Ma), atol=1e-10)
+    Mab = Ma @ Mb
+    assert np.allclose(lie.se3_exp(lie.se3_log(Mab)), Mab, atol=1e-9)
+    # adjoint is a homomorphism: Ad(Ma Mb) = Ad(Ma) Ad(Mb)
+    assert np.allclose(lie.se3_adjoint(Mab), lie.se3_adjoint(Ma) @ lie.se3_adjoint(Mb), atol=1e-9)
+
+
+@settings(max_examples=100, deadline=None)
+@given(st.floats(0, np.pi), vec3)
+def test_log_exp_roundtrip_any_angle(angle, direction):
+    n = np.linalg.norm(direction)
+    if n < 1e-6:
+        direction, n = np.array([0.0, 0.0, 1.0]), 1.0
+    r = angle * direction / n
+    R = lie.so3_exp(r)
+    assert np.allclose(lie.so3_exp(lie.so3_log(R)), R, atol=1e-13)
+
+
+def test_bad_input_is_rejected():
+    with pytest.raises(ShapeError):
+        lie.skew([1, 2])
+    with pytest.raises(ShapeError):
+        lie.so3_exp([np.nan, 0, 0])
+    with pytest.raises(NotARotationError):
+        lie.so3_log(np.diag([1.0, 1.0, -1.0]))
+    with pytest.raises(NotARotationError):
+        lie.so3_log(2 * np.eye(3))
+    bad = np.eye(4)
+    bad[3, 0] = 1
+    with pytest.raises(NotARotationError):
+        lie.se3_log(bad)
+    with pytest.raises(ShapeError):
+        lie.se3_exp(np.zeros(5))
