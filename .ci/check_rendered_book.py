@@ -43,7 +43,8 @@ INSPECT = """() => {
 
 def check(site, chromium):
     pages = sorted(p for p in site.rglob("*.html")
-                   if p.name not in SKIP and "_static" not in p.parts and "_sources" not in p.parts)
+                   if p.name not in SKIP and "_static" not in p.parts and "_sources" not in p.parts
+                   and 'http-equiv="refresh"' not in p.read_text(errors="replace")[:2000].lower())
     if not pages:
         sys.exit(f"no HTML pages under {site}")
     problems, totals = [], {"maths": 0, "figures": 0}
