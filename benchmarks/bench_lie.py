@@ -1,0 +1,24 @@
+"""Benchmarks of the batched Lie group functions (run with `make bench`)."""
+
+import numpy as np
+import pytest
+
+from pcvnotes import lie
+
+N = 100_000
+
+
+@pytest.fixture(scope="module")
+def twists():
+    return np.random.default_rng(0).normal(size=(N, 6))
+
+
+def test_se3_exp_batched(benchmark, twists):
+    M = benchmark(lie.se3_exp, twists)
+    assert M.shape == (N, 4, 4)
+
+
+def test_so3_log_batched(benchmark, twists):
+    R = lie.so3_exp(twists[:, :3])
+    r = benchmark(lie.so3_log, R)
+    assert np.allclose(lie.so3_exp(r), R, atol=1e-12)
