@@ -40,7 +40,8 @@ book: $(STAMP)
 
 student: $(STAMP)
 	@mkdir -p _build/student
-	sed 's/^\(    hide_solutions:\) false/\1 true/' _config.yml > _build/student/_config.yml
+	sed -e 's/^\(    hide_solutions:\) false/\1 true/' -e 's|: book/_ext$$|: $(CURDIR)/book/_ext|' \
+	  _config.yml > _build/student/_config.yml
 	grep -q 'hide_solutions: true' _build/student/_config.yml
 	$(BIN)/jupyter-book build . --config _build/student/_config.yml --path-output _build/student -W -n --keep-going
 	@echo "The student edition is at file://$(CURDIR)/_build/student/_build/html/index.html"

@@ -52,6 +52,7 @@ launch_buttons:
 sphinx:
   local_extensions:
     local_mathjax: book/_ext
+    student_edition: book/_ext
   extra_extensions:
     - sphinx_proof
     - sphinx_exercise
