@@ -324,3 +324,12 @@ def test_ellipse_points_and_coverage():
     assert res.pvalue > 0.001
     with pytest.raises(ShapeError):
         m.ellipse_points([0.0, 0.0, 0.0], np.eye(3))
+
+
+@pytest.mark.benchmark
+def test_benchmark_wrong_covariance_factor_batched(benchmark):
+    rng = np.random.default_rng(0)
+    X = rng.standard_normal((2000, 6, 2))
+    S = np.broadcast_to(np.eye(6), (2000, 6, 6))
+    T = _spd(rng, 6)
+    benchmark(m.wrong_covariance_factor, X, S, T)
