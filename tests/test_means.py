@@ -333,3 +333,23 @@ def test_benchmark_wrong_covariance_factor_batched(benchmark):
     S = np.broadcast_to(np.eye(6), (2000, 6, 6))
     T = _spd(rng, 6)
     benchmark(m.wrong_covariance_factor, X, S, T)
+
+
+@given(seed=st.integers(0, 10_000), n=st.integers(1, 8), shift=st.floats(-100, 100),
+       scale=st.floats(0.01, 100))
+@settings(max_examples=50, deadline=None)
+def test_gls_mean_equivariance(seed, n, shift, scale):
+    rng = np.random.default_rng(seed)
+    S = _spd(rng, n)
+    y = rng.standard_normal((3, n))
+    mu, var = m.gls_mean(y, S)
+    mu2, var2 = m.gls_mean(y + shift, scale * S)      # shift moves the mean, scale only the var
+    np.testing.assert_allclose(mu2, mu + shift, rtol=1e-9, atol=1e-9)
+    np.testing.assert_allclose(var2, scale * var, rtol=1e-9)
+    c, _ = m.mean_weights(S)
+    np.testing.assert_allclose(c.sum(), 1.0, rtol=1e-12)
+
+
+def test_ar1_simulate_needs_generator():
+    with pytest.raises(TypeError):
+        m.ar1_simulate(np.random.RandomState(0), 10, 3, 0.5, 1.0)
