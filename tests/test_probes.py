@@ -401,6 +401,9 @@ def test_cli_ok(tmp_path, capsys):
                  "Fitzpatrick TRE"):
         assert word in out
     np.testing.assert_allclose(read_layout(path), SIX)
+    assert main([path, "--sigma-probe", "0.1", "--sigma-tracker", "0.1", "--tip", "-110,0,-5",
+                 "--samples", "100"]) == 0
+    assert "tip RMS" in capsys.readouterr().out
 
 
 @pytest.mark.parametrize(

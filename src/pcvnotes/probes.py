@@ -68,8 +68,8 @@ __all__ = [
 ]
 
 #: relative size of the second singular value of the centred markers below which a layout is
-#: treated as collinear
-COLLINEAR_RTOL = 1e-9
+#: treated as collinear (a ratio of 1e-12 of the scatter matrix's eigenvalues)
+COLLINEAR_RTOL = 1e-6
 #: relative gap of squared singular values below which ``A`` and ``B`` are not defined
 REPEATED_RTOL = 1e-9
 
@@ -108,16 +108,26 @@ def _check_weights(weights, K):
 
 def _check_not_collinear(xc, sw, name):
     """Raise DegenerateGeometryError if the weighted centred points ``xc`` (..., K, 3) are
-    coincident or collinear."""
-    s = np.linalg.svd(sw[..., None] * xc, compute_uv=False)
-    bad = s[..., 1] <= COLLINEAR_RTOL * s[..., 0]
+    coincident or collinear.
+
+    Uses the scatter matrix ``M = sum w x~ x~^T`` with eigenvalues ``l1 >= l2 >= l3``: collinear
+    means ``l2 = 0``. The second invariant ``c2 = l1 l2 + l1 l3 + l2 l3`` (sum of the principal
+    2x2 minors) over ``tr(M)^2`` is about ``l2 / l1``; it is computed elementwise, much faster
+    than a batched SVD, and resolves ratios down to about 1e-15.
+    """
+    y = sw[..., None] * xc
+    M = np.swapaxes(y, -1, -2) @ y
+    tr = np.trace(M, axis1=-2, axis2=-1)
+    c2 = (M[..., 0, 0] * M[..., 1, 1] - M[..., 0, 1] ** 2 + M[..., 0, 0] * M[..., 2, 2]
+          - M[..., 0, 2] ** 2 + M[..., 1, 1] * M[..., 2, 2] - M[..., 1, 2] ** 2)
+    bad = c2 <= COLLINEAR_RTOL**2 * tr**2
     if np.any(bad):
         idx = np.argwhere(np.atleast_1d(bad))[:5].tolist()
-        kind = "coincident" if np.all(s[..., 0][bad] == 0) else "collinear"
+        kind = "coincident" if np.all(tr[bad] == 0) else "collinear"
         raise DegenerateGeometryError(
-            f"the markers in {name} are {kind} (second singular value of the centred markers "
-            f"{np.min(s[..., 1][bad]):.3g} <= {COLLINEAR_RTOL:g} x the first); the rotation about "
-            f"their line is undetermined. Need >= 3 non-collinear markers (first bad sets: {idx})"
+            f"the markers in {name} are {kind} (second over first eigenvalue of their scatter "
+            f"matrix <= {COLLINEAR_RTOL**2:g}); the rotation about their line is undetermined. "
+            f"Need >= 3 non-collinear markers (first bad sets: {idx})"
         )
 
 
@@ -143,7 +153,7 @@ def cross_covariance(x, y, weights=None):
     y_bar = np.einsum("...k,...ki->...i", wn, y)
     xc = x - x_bar[..., None, :]
     yc = y - y_bar[..., None, :]
-    H = np.einsum("...k,...ki,...kj->...ij", w, xc, yc)
+    H = np.swapaxes(w[..., None] * xc, -1, -2) @ yc
     return H, x_bar, y_bar
 
 
@@ -155,13 +165,8 @@ def svd_rotation(H):
     The sign flip sits on the smallest singular value (numpy orders them decreasingly).
     """
     H = check_vectors(H, 3, "H")
-    U, _, Vt = np.linalg.svd(H)
-    V = np.swapaxes(Vt, -1, -2)
-    d = np.sign(np.linalg.det(V @ np.swapaxes(U, -1, -2)))
-    d = np.where(d == 0, 1.0, d)
-    D = np.broadcast_to(np.eye(3), H.shape).copy()
-    D[..., 2, 2] = d
-    return V @ D @ np.swapaxes(U, -1, -2)
+    U, _, V, dvec = _svd_parts(H)
+    return (V * dvec[..., None, :]) @ np.swapaxes(U, -1, -2)
 
 
 def _horn_rotation(H):
@@ -242,8 +247,7 @@ def absolute_orientation(x, y, weights=None, method="svd"):
 def _svd_parts(H):
     U, s, Vt = np.linalg.svd(H)
     V = np.swapaxes(Vt, -1, -2)
-    d = np.sign(np.linalg.det(V @ np.swapaxes(U, -1, -2)))
-    d = np.where(d == 0, 1.0, d)
+    d = np.where(np.linalg.det(U) * np.linalg.det(V) < 0, -1.0, 1.0)  # det(V U^T)
     dvec = np.ones(H.shape[:-2] + (3,))
     dvec[..., 2] = d
     return U, s, V, dvec
@@ -834,6 +838,12 @@ def main(argv=None) -> int:
     ap.add_argument("--tip", type=_parse_tip, default=None, help="tool tip X,Y,Z in mm")
     ap.add_argument("--samples", type=int, default=1000, help="simulated poses (default 1000)")
     ap.add_argument("--seed", type=int, default=0)
+    argv = list(sys.argv[1:] if argv is None else argv)
+    i = 0
+    while i < len(argv) - 1:  # "--tip -110,0,0": a negative first coordinate is not an option
+        if argv[i] == "--tip":
+            argv[i:i + 2] = ["--tip=" + argv[i + 1]]
+        i += 1
     try:
         args = ap.parse_args(argv)
     except SystemExit as exc:
@@ -849,12 +859,12 @@ def main(argv=None) -> int:
     except PcvNotesError as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 1
-    rng = np.random.default_rng(args.seed)
     sp, st = args.sigma_probe, args.sigma_tracker
+    # the sampled methods see the same draws, so their differences are the methods' own
     runs = [
-        ("first order (12),(16)", dict(method="first_order", rng=rng)),
-        ("Monte Carlo, SVD", dict(method="monte_carlo", rng=rng, estimator="svd")),
-        ("Monte Carlo, Horn", dict(method="monte_carlo", rng=rng, estimator="horn")),
+        ("first order (12),(16)", dict(method="first_order")),
+        ("Monte Carlo, SVD", dict(method="monte_carlo", estimator="svd")),
+        ("Monte Carlo, Horn", dict(method="monte_carlo", estimator="horn")),
         ("closed-form covariance", dict(method="covariance")),
     ]
     tip = args.tip
@@ -866,7 +876,8 @@ def main(argv=None) -> int:
         head += f"{'tip RMS mm':>12}"
     print(head)
     for label, kw in runs:
-        p = predict_pose_error(x, sp, st, target=tip, n_samples=args.samples, **kw)
+        p = predict_pose_error(x, sp, st, target=tip, n_samples=args.samples,
+                               rng=np.random.default_rng(args.seed), **kw)
         rot = " ".join(f"{v:7.4f}" for v in np.degrees(p.rotation_std))
         tr = " ".join(f"{v:7.4f}" for v in p.translation_std)
         line = f"{label:<24}{p.mean_error:11.4f}{p.rms_error:9.4f}{rot:>24}{tr:>26}"
