@@ -454,3 +454,50 @@ def test_cli_subprocess(tmp_path):
         capture_output=True, text=True, timeout=120, env={"PYTHONPATH": str(src)},
     )
     assert res.returncode != 0 and "error" in res.stderr
+
+
+# ---------------------------------------------------------------- contradictions with the paper
+
+
+def test_printed_eigen_relations_of_appendix_a2():
+    # (33): Q^T = H^T H does not have the u_m as eigenvectors (H H^T does); (56): U^T H = Gamma V^T
+    rng = np.random.default_rng(15)
+    H = rng.normal(size=(3, 3))
+    U, s, Vt = np.linalg.svd(H)
+    Q = H.T @ H
+    assert not np.allclose(Q.T @ U, U * s**2)
+    np.testing.assert_allclose(H @ H.T @ U, U * s**2, atol=1e-12)
+    assert not np.allclose(U.T @ H, np.diag(s) @ Vt.T)
+    np.testing.assert_allclose(U.T @ H, np.diag(s) @ Vt, atol=1e-12)
+
+
+def test_mean_error_is_scale_invariant_to_first_order():
+    # Fig. 2 of the paper: E (16) at fixed sigma does not fall with the probe size
+    rng = np.random.default_rng(16)
+    R, _ = random_pose(rng)
+    e = [predict_pose_error(SIX * sc, 0.1, 0.1, R=R, method="covariance").mean_error
+         for sc in (0.1, 1, 10, 100)]
+    np.testing.assert_allclose(e, e[0], rtol=1e-10)
+    tip = [predict_pose_error(SIX * sc, 0.1, 0.1, R=R, method="covariance",
+                              target=[0, 0, 200]).target_rms for sc in (1, 10)]
+    assert tip[1] < 0.5 * tip[0]
+
+
+@settings(max_examples=30, deadline=None)
+@given(K=st.integers(3, 12), seed=st.integers(0, 2**31 - 1))
+def test_rms_marker_error_is_layout_free_and_bounds(K, seed):
+    rng = np.random.default_rng(seed)
+    lay = rng.normal(size=(K, 3)) * rng.uniform(1, 100, size=3)
+    sp_, s_t = rng.uniform(0.01, 1, size=2)
+    p = predict_pose_error(lay, sp_, s_t, R=so3_exp(rng.normal(size=3)), method="covariance")
+    s = np.hypot(sp_, s_t)
+    np.testing.assert_allclose(p.rms_error, s * np.sqrt(6 / K), rtol=1e-9)
+    assert 2 * np.sqrt(2 / np.pi) * s / np.sqrt(K) * (1 - 1e-12) <= p.mean_error
+    assert p.mean_error <= s * np.sqrt(6 / K) * (1 + 1e-12)
+
+
+def test_paper_probe1_prediction_violates_the_lower_bound():
+    # Sect. 4.2: K = 6, dx = 0.254 mm, dy = 0.15 mm; predicted E = 0.105 mm
+    for f in (1.0, 1 / np.sqrt(3)):  # sigma per axis, or the RMS 3D error
+        s = np.hypot(0.254, 0.15) * f
+        assert 2 * np.sqrt(2 / np.pi) * s / np.sqrt(6) > 0.105
