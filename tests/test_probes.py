@@ -204,6 +204,25 @@ def test_repeated_singular_values():
         rotation_perturbation(np.diag([1.0, 0, 0]), dH)
 
 
+def test_rotation_perturbation_with_det_correction():
+    # det(V U^T) = -1: D flips the smallest singular value; the d_n d_m = -1 branch
+    rng = np.random.default_rng(17)
+    for _ in range(5):
+        H = rng.normal(size=(3, 3))
+        if np.linalg.det(H) > 0:
+            H[:, 0] *= -1
+        U, _, Vt = np.linalg.svd(H)
+        assert np.linalg.det(Vt.T @ U.T) < 0
+        dH = rng.normal(size=(3, 3))
+        eps = 1e-6
+        R0 = svd_rotation(H)
+        assert np.isclose(np.linalg.det(R0), 1)
+        dR = (svd_rotation(H + eps * dH) - svd_rotation(H - eps * dH)) / (2 * eps)
+        np.testing.assert_allclose(dR @ R0.T, skew(rotation_perturbation(H, dH)), atol=1e-7)
+        A, B = svd_perturbation(H, dH)
+        np.testing.assert_allclose(dR, A @ R0 - R0 @ B, atol=1e-7)
+
+
 def test_first_order_pose_is_second_order_close_to_exact():
     rng = np.random.default_rng(8)
     R, T = random_pose(rng)
