@@ -180,6 +180,9 @@ def test_models_estimates_and_tables(scan):
     scale = np.abs(res["A"].theta).max()
     np.testing.assert_allclose(res["C"].theta, res["A"].theta, atol=1e-10 * scale)   # (2.45)
     np.testing.assert_allclose(sc.split(res["D"].theta)[1], c_a, atol=1e-9)           # (2.58)
+    gm = gauss_markov(sc.X.toarray(), y[0], sc.cov_full())
+    np.testing.assert_allclose(res["C"].theta[0], gm.x, atol=1e-10 * scale)
+    np.testing.assert_allclose(res["C"].cov_theta, gm.cov_x, rtol=1e-9, atol=1e-12)
     T = rao.table_covariances(sc)
     for m in "ABCD":
         np.testing.assert_allclose(res[m].cov_theta, T[m], rtol=1e-8,
@@ -309,3 +312,46 @@ def test_benchmark_model_c_dense(benchmark, n):
     sc, _ = rao.laser_scan_problem(rng, n, int(np.sqrt(n / 12)))
     y = rng.standard_normal(n)
     benchmark(rao.fit_model_c_dense, sc, y)
+
+
+# ----- errata of note 2 ---------------------------------------------------------------------
+
+
+def test_printed_eq282_is_wrong():
+    """(2.82) has two wrong signs; (2.81) and the corrected (2.82) agree with the solution."""
+    l1, l2, x, v = 1.0, 0.0, -1.0, 0.3
+    for k in (0.6, 0.8, 0.95):
+        _, rho, _ = rao.two_mean_special_solution(l1, l2, x, v, k)
+        printed = ((l2 - k**2 * l1) + (1 - k**2) * x) / (k * (l1 + l2 - 2 * x))
+        fixed = ((l2 + k**2 * l1) - (1 + k**2) * x) / (k * (l1 + l2 - 2 * x))
+        assert rho == pytest.approx(fixed)
+        assert abs(printed - rho) > 0.5
+
+
+def test_printed_eq285_sigma_must_be_sqrt_v_times_norm_x():
+    """(2.85) with sigma^2 = v (the variance of theta) gives v/2; sigma^2 = v x^T x gives v."""
+    x, y, theta, v = np.ones(2), np.array([1.0, 0.0]), -1.0, 0.3
+    r = x * theta - y
+    naive = v * np.outer(x, x) / (x @ x) + np.outer(r, r) / (r @ r)
+    assert gauss_markov(x[:, None], y, naive).cov_x[0, 0] == pytest.approx(v / 2)
+    good = rao.generalized_mean_covariance(x, y, theta, v, 1.0)
+    assert gauss_markov(x[:, None], y, good).cov_x[0, 0] == pytest.approx(v)
+
+
+def test_eq221_acts_on_points_and_prior(scan):
+    """(2.21): [[I, C], [0, I]] maps (y_p, c_a), not theta, to (y, c_a); it gives (2.23)."""
+    sc, _ = scan
+    n, Cn = sc.n, sc.n_cal
+    T = np.block([[np.eye(n), sc.C], [np.zeros((Cn, n)), np.eye(Cn)]])
+    inner = np.block([[sc.cov0.toarray(), np.zeros((n, Cn))], [np.zeros((Cn, n)), sc.cov_ca]])
+    _, _, covD = rao.fusion_model(sc)
+    np.testing.assert_allclose(T @ inner @ T.T, covD, rtol=1e-12, atol=1e-12)
+    assert T.shape[1] != sc.n_obj + sc.n_cal           # cannot multiply theta = (y, c)
+
+
+def test_fusion_decreases_uncertainty(scan):
+    """Text before (2.69) says 'increased'; (2.69) and the numbers say decreased."""
+    sc, _ = scan
+    T = rao.table_covariances(sc)
+    assert np.trace(T["B"]) < np.trace(T["A"])
+    assert np.all(np.diag(T["B"]) <= np.diag(T["A"]) + 1e-12)

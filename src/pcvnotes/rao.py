@@ -14,7 +14,7 @@ The module collects what chapter 2 of the book needs and what a reader would reu
 * Appendix 2.7: covariance matrices that reproduce a given mean and variance of two values
   (:func:`two_mean_special_solution`, :func:`generalized_mean_covariance`).
 
-The linear least squares of the dense cross-checks is :func:`pcvnotes.ghm.gauss_markov`.
+The chapter and the tests cross-check the dense estimates with :func:`pcvnotes.ghm.gauss_markov`.
 """
 
 from dataclasses import dataclass
@@ -31,7 +31,6 @@ from .errors import (
     ShapeError,
     SingularMatrixError,
 )
-from .ghm import gauss_markov
 from .validation import check_covariance, check_finite, check_matrices, check_vectors
 
 __all__ = [
@@ -50,6 +49,7 @@ __all__ = [
     "laser_scan_problem",
     "sample_scan",
     "estimate_model",
+    "fusion_model",
     "table_covariances",
     "loewner_eigenvalues",
     "fit_model_a_sparse",
@@ -501,8 +501,12 @@ class SelfCalibrationResult:
     cov_theta: np.ndarray
 
 
-def _augmented(sc):
-    """Design and covariance of models B and D, (2.32)/(2.33) and (2.53)/(2.54)."""
+def fusion_model(sc):
+    """Design and observation covariances of the fusion models B and D.
+
+    Returns ``X_D = [[B, C], [0, I]]`` (2.32), (2.53), the covariance (2.33) of model B and the
+    joint covariance (2.23) = (2.54) of model D, all dense, for the observations ``(y, c_a)``.
+    """
     Y, Cn = sc.n_obj, sc.n_cal
     X = sc.X.toarray()
     XD = np.block([[X], [np.zeros((Cn, Y)), np.eye(Cn)]])
@@ -514,13 +518,35 @@ def _augmented(sc):
     return XD, covB, covD
 
 
+def _gls_dense(X, y, cov):
+    """Generalized least squares with one dense covariance for a batch of observations.
+
+    Same estimator as :func:`pcvnotes.ghm.gauss_markov` (which the tests compare with), but the
+    Cholesky factor of ``cov`` is computed once for all Monte Carlo samples.
+    """
+    try:
+        Lc = np.linalg.cholesky(cov)
+    except np.linalg.LinAlgError:
+        raise CovarianceError("covariance of the observations is not positive definite") from None
+    A = np.linalg.solve(Lc, X)
+    b = np.linalg.solve(Lc, y.reshape(-1, y.shape[-1]).T)
+    N = A.T @ A
+    try:
+        Lq = np.linalg.cholesky(N)
+    except np.linalg.LinAlgError:
+        raise SingularMatrixError("normal matrix is singular") from None
+    Li = np.linalg.inv(Lq)
+    cov_x = Li.T @ Li
+    theta = (cov_x @ (A.T @ b)).T.reshape(y.shape[:-1] + (X.shape[1],))
+    return theta, _sym(cov_x)
+
+
 def estimate_model(sc, y, model, c_a=None):
     """Estimate ``theta = (y_obj, c)`` with one of the models A-D of note 2, Sect. 2.4.
 
     * ``"A"`` (2.27)-(2.31): sparse normal equations with the block-diagonal ``Sigma_0``.
     * ``"B"`` (2.32)-(2.36): sparse normal equations with the prior ``c_a`` as observations.
-    * ``"C"`` (2.40)-(2.41): dense generalized least squares with the full ``Sigma``
-      (:func:`pcvnotes.ghm.gauss_markov`).
+    * ``"C"`` (2.40)-(2.41): dense generalized least squares with the full ``Sigma``.
     * ``"D"`` (2.53)-(2.54): dense generalized least squares of ``(y, c_a)`` with the joint
       covariance (2.23).
 
@@ -562,13 +588,13 @@ def estimate_model(sc, y, model, c_a=None):
         cov = _sym(lu.solve(np.eye(N.shape[0])))
         return SelfCalibrationResult(model, theta, cov)
     if model == "C":
-        res = gauss_markov(sc.X.toarray(), y, sc.cov_full())
-        return SelfCalibrationResult(model, res.x, res.cov_x)
+        theta, cov = _gls_dense(sc.X.toarray(), y, sc.cov_full())
+        return SelfCalibrationResult(model, theta, cov)
     if model == "D":
-        XD, _, covD = _augmented(sc)
+        XD, _, covD = fusion_model(sc)
         lb = np.concatenate([y, np.broadcast_to(c_a, y.shape[:-1] + (sc.n_cal,))], axis=-1)
-        res = gauss_markov(XD, lb, covD)
-        return SelfCalibrationResult(model, res.x, res.cov_x)
+        theta, cov = _gls_dense(XD, lb, covD)
+        return SelfCalibrationResult(model, theta, cov)
     raise ValueError(f"model must be one of 'A', 'B', 'C', 'D', got {model!r}")
 
 
