@@ -59,6 +59,24 @@ def test_exact_round_trip_svd_and_horn(r, t, seed):
         np.testing.assert_allclose(T2, 100 * t, atol=1e-8)
 
 
+@settings(max_examples=30, deadline=None)
+@given(r=vec3, t=vec3, seed=st.integers(0, 2**31 - 1))
+def test_equivariance_under_rigid_motions(r, t, seed):
+    # moving the tracker frame by G moves the estimate by G; moving the probe frame, by G^-1
+    rng = np.random.default_rng(seed)
+    x = rng.normal(size=(5, 3)) * 40
+    y = x @ so3_exp(rng.normal(size=3)).T + rng.normal(size=(5, 3)) * 2
+    Rg, Tg = so3_exp(r), 50 * t
+    for method in ("svd", "horn"):
+        R, T = absolute_orientation(x, y, method=method)
+        R1, T1 = absolute_orientation(x, y @ Rg.T + Tg, method=method)
+        np.testing.assert_allclose(R1, Rg @ R, atol=1e-10)
+        np.testing.assert_allclose(T1, Rg @ T + Tg, atol=1e-8)
+        R2, T2 = absolute_orientation(x @ Rg.T + Tg, y, method=method)
+        np.testing.assert_allclose(R2, R @ Rg.T, atol=1e-10)
+        np.testing.assert_allclose(T2, T - R @ Rg.T @ Tg, atol=1e-8)
+
+
 def test_svd_equals_horn_on_noisy_batch():
     rng = np.random.default_rng(1)
     R, T = random_pose(rng)
@@ -430,6 +448,8 @@ def test_cli_ok(tmp_path, capsys):
     [
         ("1,2,3\n4,5\n7,8,9\n", "3 columns"),
         ("1,2,3\n4,a,6\n7,8,9\n1,1,1\n", "not numeric"),
+        ("1,a,3\n4,5,6\n7,8,9\n1,1,1\n", "not numeric"),
+        ("x,y,z\nu,v,w\n4,5,6\n7,8,9\n1,1,1\n", "not numeric"),
         ("1,2,3\n4,5,6\n", "K >= 3"),
         ("0,0,0\n1,1,1\n2,2,2\n3,3,3\n", "collinear"),
         ("", "K >= 3"),
@@ -447,6 +467,16 @@ def test_cli_bad_sigma(tmp_path, capsys, sp, s_t):
     assert main([path, "--sigma-probe", sp, "--sigma-tracker", s_t]) != 0
     err = capsys.readouterr().err
     assert "sigma" in err or "number" in err
+
+
+def test_cli_binary_and_nan_files(tmp_path, capsys):
+    p = tmp_path / "bin.csv"
+    p.write_bytes(b"\xff\xfe\x00\x81binary")
+    assert main([str(p), "--sigma-probe", "0.1", "--sigma-tracker", "0.1"]) == 1
+    assert "cannot read" in capsys.readouterr().err
+    path = _write(tmp_path, "1,2,3\nnan,5,6\n7,8,0\n1,1,1\n")
+    assert main([path, "--sigma-probe", "0.1", "--sigma-tracker", "0.1"]) == 1
+    assert "NaN" in capsys.readouterr().err
 
 
 def test_cli_missing_file_and_bad_tip(tmp_path, capsys):

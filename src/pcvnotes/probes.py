@@ -782,6 +782,7 @@ def read_layout(path):
         Fewer than three markers, collinear markers.
     """
     rows = []
+    header_seen = False
     with open(path, encoding="utf-8") as fh:
         lines = fh.read().splitlines()
     for i, line in enumerate(lines, 1):
@@ -792,15 +793,23 @@ def read_layout(path):
         try:
             vals = [float(p) for p in parts]
         except ValueError:
-            if not rows and i == next(j for j, t in enumerate(lines, 1)
-                                      if t.strip() and not t.strip().startswith("#")):
-                continue  # header
+            if not rows and not header_seen and not any(_is_number(p) for p in parts):
+                header_seen = True  # a header line such as "x,y,z"
+                continue
             raise ShapeError(f"{path}, line {i}: not numeric: {line!r}") from None
         if len(vals) != 3:
             raise ShapeError(f"{path}, line {i}: expected 3 columns x,y,z, got {len(vals)}")
         rows.append(vals)
     x = np.array(rows, dtype=float).reshape(-1, 3)
     return _check_layout(x)
+
+
+def _is_number(s):
+    try:
+        float(s)
+    except ValueError:
+        return False
+    return True
 
 
 def _parse_tip(s):
@@ -853,7 +862,7 @@ def main(argv=None) -> int:
         return 2
     try:
         x = read_layout(args.layout)
-    except OSError as exc:
+    except (OSError, UnicodeDecodeError) as exc:
         print(f"error: cannot read {args.layout}: {exc}", file=sys.stderr)
         return 1
     except PcvNotesError as exc:
