@@ -255,7 +255,7 @@ def _svd_parts(H):
 
 def svd_perturbation(H, dH, rtol=REPEATED_RTOL):
     """First-order perturbations ``dV = A V``, ``dU = B U`` of the SVD ``H = U Gamma V^T``
-    (paper (8), (41), (59), (60); book {eq}`probe-eq-AB`).
+    (paper (8), (41), (59), (60); book {eq}`probe-eq-P`).
 
     With ``P = U^T dH V`` and ``mu_m = gamma_m^2``, for ``m != n``::
 
@@ -351,7 +351,8 @@ def first_order_pose(x, y, dx, dy, form="stable"):
     """Pose with propagated marker errors by the paper's first-order model (Sect. 3).
 
     ``H`` and its SVD are taken at the ideal markers ``x``, ``y`` (noise-free, ``y = R x + T``);
-    the errors ``dx``, ``dy`` enter through ``dH = sum (dx~ y~^T + x~ dy~^T)`` (28), and
+    the errors ``dx``, ``dy`` enter through ``dH = sum (dx~ y~^T + x~ dy~^T)`` (28, book
+    {eq}`probe-eq-dH`), and
 
     * ``form="paper"``: ``dR = e^A R e^-B R^T`` (12) with ``A``, ``B`` from (59)-(60);
     * ``form="stable"``: ``dR = exp(S(omega))`` with ``S(omega) = A - R B R^T`` (equal to first
@@ -401,7 +402,8 @@ def first_order_pose(x, y, dx, dy, form="stable"):
 
 
 def mean_marker_error(x, y, R_err, T_err):
-    """Average marker error ``E = 1/K sum_k ||y_k - R_err x_k - T_err||`` (paper (16)).
+    """Average marker error ``E = 1/K sum_k ||y_k - R_err x_k - T_err||`` (paper (16), book
+    {eq}`probe-eq-E`).
 
     Parameters
     ----------
