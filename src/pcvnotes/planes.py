@@ -59,6 +59,7 @@ __all__ = [
     "translation_scale_from_planes",
     "similarity_from_planes_two_step",
     "similarity_matrix",
+    "mean_plane",
     "transform_planes",
 ]
 
@@ -799,3 +800,113 @@ def similarity_from_planes_two_step(A, Ap, weights_rot=None, weights_dist=None,
     Ap = orient_plane_pairs(A, Ap, R)
     T, lam = translation_scale_from_planes(A, Ap, R, weights_dist)
     return R, T, lam
+
+
+# ----------------------------------------------------------------------------------------------
+# optimal mean of planes given in centroid form (note 6, Sect. 6.4.3)
+
+
+def _null3(N):
+    """Orthonormal basis (..., 3, 2) of the plane orthogonal to the unit 3-vectors ``N``."""
+    N = N / np.linalg.norm(N, axis=-1, keepdims=True)
+    k = np.argmin(np.abs(N), axis=-1)
+    e = np.eye(3)[k]
+    u = np.cross(N, e)
+    u /= np.linalg.norm(u, axis=-1, keepdims=True)
+    v = np.cross(N, u)
+    return np.stack([u, v], -1)
+
+
+def mean_plane(X0, Q, var, x0=None, tol=1e-10, maxiter=30):
+    """Statistically optimal mean of I planes given in centroid form (note 6, Sect. 6.4.3).
+
+    Each plane ``i`` ``{X0_i, Q_i; var_i}`` contributes the three conditions (6.122)-(6.127),
+    written as reduced deviations of the mean plane ``(N, D)`` from plane ``i``::
+
+        f_i = [N^T X0_i - D,  q_i1^T N,  q_i2^T N]  ~  N(0, Diag(var_i))
+
+    (to first order ``q_i1^T N = -(N_i - N)^T q_i1``, ``N^T X0_i - D`` the distance of the
+    i-th centroid from the mean plane). The estimate minimizes ``sum_i f_i^T Diag(var_i)^{-1}
+    f_i`` with :func:`pcvnotes.ghm.gauss_helmert` (observations ``l_i = 0``, constraints
+    ``f_i(x) - y_i = 0``), parameters ``x = [N; D]`` with ``|N| = 1`` updated minimally.
+    The normal matrix is (6.134)-(6.138) (book {eq}`plane-eq-mean-normal`).
+
+    Parameters
+    ----------
+    X0 : ndarray (*B, I, 3); Q : (*B, I, 3, 3); var : (*B, I, 3)
+        The planes; optional leading batch axes B are estimated simultaneously.
+    x0 : ndarray (*B, 4), optional
+        Approximate ``[N; D]``; default from the weighted mean normal and centroid.
+
+    Returns
+    -------
+    (CentroidPlane, GHMResult)
+        The mean plane in centroid form (via :func:`centroid_from_homogeneous`), and the raw
+        estimation result (``cov_x`` for the corrections ``[dN_u, dN_v, dD]``, redundancy
+        ``3I - 3``).
+    """
+    X0 = check_vectors(X0, 3, "X0")
+    Q = check_matrices(Q, (3, 3), "Q")
+    var = check_vectors(var, 3, "var")
+    if np.any(var <= 0):
+        raise CovarianceError("the variances of the planes must be positive")
+    I = X0.shape[-2]
+    if I < 2:
+        raise InsufficientDataError("averaging needs at least two planes")
+    Ni = Q[..., :, 2]
+    if x0 is None:
+        s = np.sign(np.einsum("...ij,...j->...i", Ni, Ni[..., 0, :]))
+        w = 1.0 / var[..., 1]
+        N0 = np.einsum("...i,...i,...ij->...j", w, s, Ni)
+        N0 /= np.linalg.norm(N0, axis=-1, keepdims=True)
+        wq = 1.0 / var[..., 0]
+        Xc = np.einsum("...i,...ij->...j", wq, X0) / wq.sum(-1)[..., None]
+        x0 = np.concatenate([N0, np.einsum("...i,...i->...", N0, Xc)[..., None]], -1)
+    x0 = check_vectors(x0, 4, "x0")
+    B = np.broadcast_shapes(X0.shape[:-2], x0.shape[:-1])
+    l = np.zeros(B + (I, 3))
+    cov = var[..., :, None] * np.eye(3)
+    cov = np.broadcast_to(cov, B + (I, 3, 3))
+
+    def f(x):
+        N, D = x[..., None, :3], x[..., None, 3]
+        return np.stack([np.einsum("...j,...ij->...i", N[..., 0, :], X0) - D,
+                         np.einsum("...j,...ji->...i", N[..., 0, :], Q[..., :, :, 0].swapaxes(
+                             -1, -2)),
+                         np.einsum("...j,...ji->...i", N[..., 0, :], Q[..., :, :, 1].swapaxes(
+                             -1, -2))], -1)
+
+    def g(x, y):
+        return f(x) - y
+
+    def jac_x(x, y):
+        Jn = _null3(x[..., :3])                                       # (*B, 3, 2)
+        a = np.einsum("...ij,...jk->...ik", X0, Jn)                   # (*B, I, 2)
+        b = np.einsum("...ji,...jk->...ik", Q[..., :, :, 0].swapaxes(-1, -2), Jn)
+        c = np.einsum("...ji,...jk->...ik", Q[..., :, :, 1].swapaxes(-1, -2), Jn)
+        out = np.zeros(B + (I, 3, 3))
+        out[..., 0, :2] = a
+        out[..., 0, 2] = -1.0
+        out[..., 1, :2] = b
+        out[..., 2, :2] = c
+        return out
+
+    def jac_y(x, y):
+        return np.broadcast_to(-np.eye(3), B + (I, 3, 3))
+
+    def update(x, dx):
+        Jn = _null3(x[..., :3])
+        N = x[..., :3] + np.einsum("...ij,...j->...i", Jn, dx[..., :2])
+        N /= np.linalg.norm(N, axis=-1, keepdims=True)
+        return np.concatenate([N, x[..., 3:] + dx[..., 2:]], -1)
+
+    res = gauss_helmert(g, l, cov, np.broadcast_to(x0, B + (4,)).copy(), jac_x=jac_x,
+                        jac_y=jac_y, update_x=update, tol=tol, maxiter=maxiter)
+    x = res.x
+    Jn = _null3(x[..., :3])
+    J = np.zeros(B + (4, 3))
+    J[..., :3, :2] = Jn
+    J[..., 3, 2] = -1.0
+    cov_A = J @ res.cov_x @ np.swapaxes(J, -1, -2)
+    A = np.concatenate([x[..., :3], -x[..., 3:]], -1)
+    return centroid_from_homogeneous(A, cov_A), res
