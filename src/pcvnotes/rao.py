@@ -722,7 +722,8 @@ def laser_scan_problem(rng, n_points, knots, block=3, sigma=1.0, rho_block=0.3,
         raise InsufficientDataError("fewer observations than unknowns")
     u = rng.uniform(0, 1, n_points)
     v = rng.uniform(0, 1, n_points)
-    station = np.arange(n_points) * len(stations) // n_points
+    n_blocks = n_points // block                  # whole blocks per station: no block straddles
+    station = np.repeat(np.arange(n_blocks) * len(stations) // n_blocks, block)
     order = np.lexsort((u, np.round(v * 20), station))   # scan lines: station, row, column
     u, v = u[order], v[order]
     B = bilinear_surface_design(u, v, knots)
