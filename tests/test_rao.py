@@ -355,3 +355,12 @@ def test_fusion_decreases_uncertainty(scan):
     T = rao.table_covariances(sc)
     assert np.trace(T["B"]) < np.trace(T["A"])
     assert np.all(np.diag(T["B"]) <= np.diag(T["A"]) + 1e-12)
+
+
+def test_ldl_factor_reconstructs():
+    N = _random_sparse_spd(7, 40, 0.08)
+    perm, L, d = rao.ldl_factor(N)
+    Lu = L.toarray() + np.eye(40)
+    np.testing.assert_allclose(Lu @ np.diag(d) @ Lu.T, N.toarray()[perm][:, perm],
+                               rtol=1e-12, atol=1e-12 * abs(N).max())
+    assert np.all(d > 0)
