@@ -445,7 +445,7 @@ def _check_out(a, shape, what):
 
 def gauss_helmert(g, l, cov_ll, x0, *, jac_x=None, jac_y=None, update_x=None, update_y=None,
                   residual=None, grouped=None, y0=None, tol=1e-8, maxiter=50, sigma_x=None,
-                  linearize_at="fitted", raise_on_failure=True, keep_history=False):
+                  linearize_at="fitted", raise_on_failure=True, keep_history=False, dof_x=None):
     """Nonlinear Gauss-Helmert estimator (note 1, Sect. 1.5, Algorithm 1).
 
     Finds parameters ``x`` and mean observations ``y`` minimizing ``v^T Sigma_ll^{-1} v`` with
@@ -486,7 +486,8 @@ def gauss_helmert(g, l, cov_ll, x0, *, jac_x=None, jac_y=None, update_x=None, up
         ``X = dg/d(dx)``: (*B, I, c, U) grouped, (*B, G, U) dense; ``Y^T = dg/d(dy)``:
         (*B, I, c, e) grouped, (*B, G, e_total) dense.  Derivatives are w.r.t. the minimal
         corrections used by ``update_x``/``update_y``.  If omitted, central differences through
-        the update functions are used (U resp. e pairs of calls of ``g``).
+        the update functions are used (U resp. e pairs of calls of ``g``; give ``dof_x`` = U if
+        ``x`` is redundantly represented).
     update_x : callable ``u_x(x, dx)``, optional
         Parameter update (1.78), e.g. a rotation ``R(dr) R^a`` (1.84); default ``x + dx``.
     update_y : callable ``u_y(y, dy)``, optional
@@ -512,6 +513,9 @@ def gauss_helmert(g, l, cov_ll, x0, *, jac_x=None, jac_y=None, update_x=None, up
         is not met within ``maxiter``; otherwise return with ``converged`` False.
     keep_history : bool
         Store corrections and iterates per iteration in ``result.history``.
+    dof_x : int, optional
+        Number U of parameter corrections, needed only for numeric ``jac_x`` with a redundant
+        representation of ``x`` (default: ``x.shape[-1]``).
 
     Returns
     -------
@@ -570,7 +574,7 @@ def gauss_helmert(g, l, cov_ll, x0, *, jac_x=None, jac_y=None, update_x=None, up
         cov = check_covariance(cov_ll, None, "cov_ll")[..., None, :, :]
         y0_ = None if y0 is None else np.asarray(y0, dtype=float)[..., None, :]
         out = _ghm_grouped(g_, jx_, jy_, ux, uy_, res_, l_g, cov, x0, y0_, tol, maxiter, sigma_x,
-                           linearize_at, keep_history)
+                           linearize_at, keep_history, dof_x)
         out.y = out.y[..., 0, :]
         out.v = out.v[..., 0, :]
         for h in out.history:
@@ -624,7 +628,7 @@ def gauss_helmert(g, l, cov_ll, x0, *, jac_x=None, jac_y=None, update_x=None, up
         y0_ = None if y0 is None else np.asarray(y0, dtype=float).reshape(B + (1, I * d))
         out = _ghm_grouped(g_, jx_, jy_ if jac_y is not None else None, ux, uy_, res_, l_g,
                            cov[..., None, :, :], x0, y0_, tol, maxiter, sigma_x, linearize_at,
-                           keep_history)
+                           keep_history, dof_x)
         out.y = split(out.y)
         out.v = out.v.reshape(out.v.shape[:-2] + (I, eg))
         for h in out.history:
@@ -635,7 +639,7 @@ def gauss_helmert(g, l, cov_ll, x0, *, jac_x=None, jac_y=None, update_x=None, up
     if cov.ndim == 2:
         cov = cov[None]
     out = _ghm_grouped(g, jac_x, jac_y, ux, uy, res_fn, l_in, cov, x0, y0, tol, maxiter,
-                       sigma_x, linearize_at, keep_history)
+                       sigma_x, linearize_at, keep_history, dof_x)
     return _finish(out, raise_on_failure)
 
 
@@ -652,7 +656,7 @@ def _finish(out, raise_on_failure):
 
 
 def _ghm_grouped(g, jac_x, jac_y, ux, uy, res_fn, l, cov, x, y0, tol, maxiter, sigma_x,
-                 linearize_at, keep_history):
+                 linearize_at, keep_history, dof_x=None):
     """Core iteration on grouped arrays: l (*B, I, d), cov broadcastable to (*B, I, e, e)."""
     B = l.shape[:-2]
     I = l.shape[-2]
@@ -670,9 +674,11 @@ def _ghm_grouped(g, jac_x, jac_y, ux, uy, res_fn, l, cov, x, y0, tol, maxiter, s
         if jac_x is not None:
             A = np.asarray(jac_x(x, y), dtype=float)
         else:
-            U0 = np.size(x) // max(int(np.prod(B)), 1) if isinstance(x, np.ndarray) else None
+            U0 = dof_x
             if U0 is None:
-                raise ShapeError("jac_x is required when x is not an array")
+                if not isinstance(x, np.ndarray) or x.ndim < 1:
+                    raise ShapeError("numeric jac_x needs x as an array (..., U) or dof_x")
+                U0 = x.shape[-1]
             A = _numeric_jac_x(g, ux, x, y, U0)
         if A.ndim < 3:
             raise ShapeError(f"jac_x must return shape (..., {I}, {c}, U), got {A.shape}")
