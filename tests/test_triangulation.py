@@ -232,3 +232,30 @@ def test_benchmark_ml_batched(benchmark):
     X, Z = _config(rng, 8)
     d = tr.simulate_directions(X, Z, 1e-3, rng, size=(5000,))
     benchmark(tr.triangulate_ml, Z, d, 1e-3)
+
+
+def test_fast_ml_equals_ghm_reference():
+    rng = np.random.default_rng(12)
+    X, Z = _config(rng, 5)
+    sig = np.array([1.0, 2.0, 1.0, 3.0, 1.5]) * 1e-3
+    d = tr.simulate_directions(X, Z, sig, rng, size=(50,))
+    fast = tr.triangulate_ml(Z, d, sig)
+    ref = tr.triangulate_ml_ghm(Z, d, sig)
+    np.testing.assert_allclose(fast.x, ref.x, atol=1e-12)
+    np.testing.assert_allclose(fast.sigma0_sq, ref.sigma0_sq, rtol=1e-8)
+    np.testing.assert_allclose(fast.cov_x, ref.cov_x, rtol=1e-10)
+    assert fast.redundancy == ref.redundancy == 7
+
+
+def test_reweighting_bias_predicted():
+    """Weak geometry (5x5 grid, D/Z = 0.1): reweighted minus ML has the predicted offset."""
+    rng = np.random.default_rng(13)
+    Zg = tr.grid_centers(5, 1.0 / (np.sqrt(2) * 4), 10.0)
+    d = tr.simulate_directions(np.zeros(3), Zg, 1e-3, rng, size=(4000,))
+    diff = tr.triangulate_directions(Zg, d, 1e-3)[0] - tr.triangulate_ml(Zg, d, 1e-3).x
+    pred = tr.reweighting_bias(np.zeros(3), Zg, 1e-3)
+    assert pred[2] > 0 and abs(pred[2]) > 0.2 * np.sqrt(tr.triangulation_covariance(
+        np.zeros(3), Zg, 1e-3)[2, 2])
+    cov_mean = pst.empirical_covariance(diff) + 1e-18 * np.eye(3)
+    assert pst.test_mean(diff, pred, cov_mean).accepted
+    assert not pst.test_mean(diff, np.zeros(3), cov_mean).accepted

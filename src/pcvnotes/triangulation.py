@@ -5,8 +5,9 @@ A scene point ``X`` is observed from K projection centres ``Z_k`` as unit direct
 
 * estimators: the weighted "midpoint" solution (10.12)/(10.17) with the reweighting by the
   distances (10.21) (:func:`triangulate_directions`), the maximum-likelihood solution in a
-  Gauss-Markov model of the tangent coordinates of the directions, solved with
-  :func:`pcvnotes.ghm.gauss_markov` (:func:`triangulate_ml`), and an independent homogeneous
+  Gauss-Markov model of the tangent coordinates of the directions (:func:`triangulate_ml`,
+  and its reference version through :func:`pcvnotes.ghm.gauss_helmert`,
+  :func:`triangulate_ml_ghm`), and an independent homogeneous
   linear (DLT) solution from projection matrices (:func:`triangulate_dlt`);
 * the exact first-order covariance ``(sum_k (I - d_k d_k^T) / (s_k sigma_k)^2)^{-1}`` of the
   maximum-likelihood estimate (:func:`triangulation_covariance`), the covariance for nadir
@@ -43,6 +44,8 @@ __all__ = [
     "triangulate_midpoint",
     "triangulate_directions",
     "triangulate_ml",
+    "triangulate_ml_ghm",
+    "reweighting_bias",
     "triangulate_dlt",
     "projection_matrices",
     "variance_factor",
@@ -259,22 +262,23 @@ def triangulate_directions(Z, d, sigma=1.0, iterations=3):
 
 
 def triangulate_ml(Z, d, sigma=1.0, x0=None, tol=1e-10, maxiter=20):
-    """Maximum-likelihood triangulation from directions, a Gauss-Markov model solved by ghm.
+    """Maximum-likelihood triangulation from directions (Gauss-Newton on the normal equations).
 
-    Each observed direction ``d_k`` gets a fixed tangent basis ``J_k`` (:func:`tangent_basis`);
-    its reduced observation ``J_k^T d_k = 0`` is modelled as ``J_k^T N(X - Z_k) + e_k`` with
-    ``e_k ~ N(0, sigma_k^2 I_2)``. Gauss-Newton with the Jacobian ``A_k = J_k^T (I - u_k u_k^T) /
-    s_k`` (book {eq}`tri-eq-jacobian`); each step is one batched call of
-    :func:`pcvnotes.ghm.gauss_markov`. At convergence ``cov_x`` is the inverse of the normal
-    matrix {eq}`tri-eq-normal`, and ``sigma0_sq`` is the estimated variance factor with
-    redundancy ``2K - 3`` ((10.20), corrected).
+    The model is that of :func:`triangulate_ml_ghm`: the reduced observations
+    ``J_k^T d_k = 0`` of each direction are ``J_k^T N(X - Z_k)`` plus isotropic noise of
+    standard deviation ``sigma_k``. Each Gauss-Newton step solves the 3x3 normal equations
+    ``N dX = -sum_k A_k^T r_k / sigma_k^2`` with ``A_k = J_k^T (I - u_k u_k^T) / s_k`` (book
+    {eq}`tri-eq-jacobian`) and ``r_k = J_k^T u_k``, assembled with einsum for all point sets at
+    once (:func:`pcvnotes.ghm.solve_spd`). At convergence ``cov_x`` is
+    :func:`triangulation_covariance` (book {eq}`tri-eq-cov`) and ``sigma0_sq = Omega / (2K - 3)``
+    the variance factor ((10.20), corrected, {eq}`tri-eq-variance-factor`).
 
     Parameters
     ----------
     Z, d : ndarray (..., K, 3)
     sigma : float or ndarray (..., K)
     x0 : ndarray (..., 3), optional
-        Approximate point; default :func:`triangulate_directions`.
+        Approximate point; default :func:`triangulate_directions` (two reweighting steps).
     tol : float
         Stop when every correction is below ``tol`` times its standard deviation.
     maxiter : int
@@ -283,7 +287,79 @@ def triangulate_ml(Z, d, sigma=1.0, x0=None, tol=1e-10, maxiter=20):
     -------
     pcvnotes.ghm.GHMResult
         ``x`` (..., 3), ``cov_x`` (..., 3, 3), ``sigma0_sq`` (...), ``redundancy`` 2K - 3,
-        ``iterations``, ``converged``.
+        fitted reduced directions ``y`` = residuals ``v`` (..., K, 2) (the observations are 0),
+        ``omega``, ``iterations``.
+
+    Raises
+    ------
+    InsufficientDataError, DegenerateGeometryError, ConvergenceError
+    """
+    Z = _centers(Z)
+    K = Z.shape[-2]
+    d = unit(check_matrices(d, (K, 3), "d"), "d")
+    sig = _sigmas(sigma, K)
+    w = 1.0 / sig**2
+    X = triangulate_directions(Z, d, sigma, iterations=2)[0] if x0 is None else \
+        check_vectors(x0, 3, "x0")
+    J = tangent_basis(d)                                           # (..., K, 3, 2)
+    it, crit = 0, np.inf
+    while it < maxiter and not crit < tol:
+        it += 1
+        u, s = directions_to(X, Z)
+        r = np.einsum("...kia,...ki->...ka", J, u)
+        P = np.eye(3) - u[..., :, None] * u[..., None, :]
+        A = np.einsum("...kia,...kij->...kaj", J, P) / s[..., None, None]
+        N = np.einsum("...k,...kai,...kaj->...ij", w, A, A)
+        m = -np.einsum("...k,...kai,...ka->...i", w, A, r)
+        N_inv = ghm.solve_spd(N, name="normal matrix of the triangulation")
+        dX = np.einsum("...ij,...j->...i", N_inv, m)
+        if not np.all(np.isfinite(dX)):
+            raise ConvergenceError("non-finite corrections in the ML triangulation")
+        X = X + dX
+        crit = np.max(np.abs(dX) / np.sqrt(np.diagonal(N_inv, axis1=-2, axis2=-1)),
+                      initial=0.0)
+    if not crit < tol:
+        raise ConvergenceError(f"ML triangulation did not converge in {maxiter} iterations "
+                               f"(largest correction {crit:.3g} sigma)")
+    u, _ = directions_to(X, Z)
+    r = np.einsum("...kia,...ki->...ka", J, u)
+    omega = np.sum(w * np.sum(r**2, axis=-1), axis=-1)
+    R = 2 * K - 3
+    return ghm.GHMResult(x=X, cov_x=triangulation_covariance(X, Z, sigma), sigma0_sq=omega / R,
+                         redundancy=R, y=r, v=r, omega=omega, iterations=it)
+
+
+def triangulate_ml_ghm(Z, d, sigma=1.0, x0=None, tol=1e-8, maxiter=20):
+    """Reference implementation of :func:`triangulate_ml` through ``ghm.gauss_helmert``.
+
+    Each observed direction ``d_k`` gets a fixed tangent basis ``J_k`` (:func:`tangent_basis`);
+    its reduced observation ``l_k = J_k^T d_k = 0`` is modelled by the group constraint
+    ``g_k(X, y_k) = J_k^T N(X - Z_k) - y_k = 0`` with ``Sigma_{l_k l_k} = sigma_k^2 I_2``, i.e.
+    a Gauss-Markov model written as K groups of a Gauss-Helmert model. The Jacobian is
+    ``A_k = J_k^T (I - u_k u_k^T) / s_k`` (book {eq}`tri-eq-jacobian`). One batched call of
+    :func:`pcvnotes.ghm.gauss_helmert` iterates all point sets at once. The generic estimator
+    is about ten times slower than :func:`triangulate_ml`, which solves the same model with
+    the 3x3 normal equations directly; the book asserts that both agree. ``sigma0_sq`` is the
+    estimated variance factor with redundancy ``2K - 3`` ((10.20), corrected, book
+    {eq}`tri-eq-variance-factor`); ``cov_x`` is replaced by :func:`triangulation_covariance` at
+    the estimate, the normal matrix {eq}`tri-eq-normal`.
+
+    Parameters
+    ----------
+    Z, d : ndarray (..., K, 3)
+    sigma : float or ndarray (..., K)
+    x0 : ndarray (..., 3), optional
+        Approximate point; default :func:`triangulate_directions` (two reweighting steps).
+    tol : float
+        Convergence threshold of ``gauss_helmert`` (corrections relative to their standard
+        deviations).
+    maxiter : int
+
+    Returns
+    -------
+    pcvnotes.ghm.GHMResult
+        ``x`` (..., 3), ``cov_x`` (..., 3, 3), ``sigma0_sq`` (...), ``redundancy`` 2K - 3,
+        fitted reduced directions ``y`` and residuals ``v`` (..., K, 2), ``iterations``.
 
     Raises
     ------
@@ -295,34 +371,58 @@ def triangulate_ml(Z, d, sigma=1.0, x0=None, tol=1e-10, maxiter=20):
     sig = _sigmas(sigma, K)
     X = triangulate_directions(Z, d, sigma, iterations=2)[0] if x0 is None else \
         check_vectors(x0, 3, "x0")
+    batch = np.broadcast_shapes(X.shape[:-1], d.shape[:-2], Z.shape[:-2], sig.shape[:-1])
+    X = np.broadcast_to(X, batch + (3,)).copy()
     J = tangent_basis(d)                                           # (..., K, 3, 2)
-    var = np.repeat(np.broadcast_to(sig, sig.shape[:-1] + (K,)) ** 2, 2, axis=-1)  # (..., 2K)
-    cov_ll = var[..., :, None] * np.eye(2 * K)
-    it, crit = 0, np.inf
-    while it < maxiter:
-        it += 1
-        u, s = directions_to(X, Z)
-        b = np.einsum("...kia,...ki->...ka", J, u).reshape(u.shape[:-2] + (2 * K,))
+
+    def g(x, y):
+        u, _ = directions_to(x, Z)
+        return np.einsum("...kia,...ki->...ka", J, u) - y
+
+    def jac_x(x, y):
+        u, s = directions_to(x, Z)
         P = np.eye(3) - u[..., :, None] * u[..., None, :]
-        A = (np.einsum("...kia,...kij->...kaj", J, P) / s[..., None, None]).reshape(
-            u.shape[:-2] + (2 * K, 3))
-        res = ghm.gauss_markov(A, np.zeros_like(b), cov_ll, b=b)
-        X = X + res.x
-        crit = np.max(np.abs(res.x) / np.sqrt(np.diagonal(res.cov_x, axis1=-2, axis2=-1)),
-                      initial=0.0)
-        if crit < tol:
-            break
-    if not crit < tol:
-        raise ConvergenceError(f"ML triangulation did not converge in {maxiter} iterations "
-                               f"(largest correction {crit:.3g} sigma)")
+        return np.einsum("...kia,...kij->...kaj", J, P) / s[..., None, None]
+
+    def jac_y(x, y):
+        return np.broadcast_to(-np.eye(2), y.shape + (2,))
+
+    var = np.broadcast_to(sig**2, sig.shape[:-1] + (K,))
+    cov_ll = var[..., None, None] * np.eye(2)                      # (..., K, 2, 2)
+    l = np.zeros(batch + (K, 2))
+    res = ghm.gauss_helmert(g, l, cov_ll, X, jac_x=jac_x, jac_y=jac_y, grouped=True, tol=tol,
+                            maxiter=maxiter)
+    res.cov_x = triangulation_covariance(res.x, Z, sigma)
+    return res
+
+
+def reweighting_bias(X, Z, sigma=1.0):
+    """Second-order offset of the reweighted solution from the ML solution (book derivation).
+
+    The reweighting of :func:`triangulate_directions` keeps the weights ``1/(s_k sigma_k)^2``
+    fixed while solving, so its fixed point drops the derivative of ``1/s_k^2`` from the
+    gradient of ``Omega``. To second order in the noise the difference of the two estimates has
+    the expectation (book {eq}`tri-eq-rw-bias`)::
+
+        E(X_rw - X_ml) = -N^{-1} sum_k (2 - h_k) u_k / s_k,
+        h_k = tr((I - u_k u_k^T) N^{-1}) / (s_k sigma_k)^2,
+
+    with ``N`` the normal matrix {eq}`tri-eq-normal`, ``u_k = N(X - Z_k)`` and ``h_k`` the
+    leverage of ray k (``sum_k h_k = 3``; ``2 - h_k`` is the expected squared residual angle in
+    units of ``sigma_k^2``). The offset points from the point towards the cameras and grows like
+    ``sigma^2 / beta^2`` for a ray bundle of angular spread ``beta``.
+
+    Returns
+    -------
+    ndarray (..., 3)
+    """
     u, s = directions_to(X, Z)
-    r = np.einsum("...kia,...ki->...ka", J, u)                     # reduced residuals
-    omega = np.sum(r**2 / sig[..., None] ** 2, axis=(-2, -1))
-    cov = triangulation_covariance(X, Z, sigma)
-    R = 2 * K - 3
-    return ghm.GHMResult(x=X, cov_x=cov, sigma0_sq=omega / R, redundancy=R,
-                         y=-r.reshape(r.shape[:-2] + (2 * K,)), v=-r.reshape(
-                             r.shape[:-2] + (2 * K,)), omega=omega, iterations=it)
+    sig = _sigmas(sigma, u.shape[-2])
+    N_inv = triangulation_covariance(X, Z, sigma)
+    P = np.eye(3) - u[..., :, None] * u[..., None, :]
+    h = np.einsum("...kij,...ji->...k", P, N_inv) / (s * sig) ** 2
+    g = np.einsum("...k,...ki->...i", (2 - h) / s, u)
+    return -np.einsum("...ij,...j->...i", N_inv, g)
 
 
 def projection_matrices(R, Z):
