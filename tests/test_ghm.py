@@ -437,3 +437,67 @@ def test_ghm_errors():
 
     with pytest.raises(ConvergenceError):
         gauss_helmert(bad_g, L, cov, np.array([0.5, 1.5, 2.0]))
+
+
+# ---------------------------------------------------------------- errata of note 1
+
+
+def test_erratum_143_gmm_fitted_observations_sign():
+    """(1.43): y_hat = l - g(x_hat, l) is printed; l + g(x_hat, l) = A x_hat + b is right."""
+    rng = np.random.default_rng(30)
+    A, b, l = rng.standard_normal((6, 2)), rng.standard_normal(6), rng.standard_normal(6)
+    res = gauss_markov(A, l, random_spd(rng, 6), b)
+    g = A @ res.x - l + b
+    np.testing.assert_allclose(res.y, l + g, atol=1e-12)
+    assert not np.allclose(res.y, l - g)
+
+
+def test_erratum_152_quasi_gmm_sign():
+    """(1.51)/(1.52): E(n) = -X x, so x_hat = -(X^T W X)^-1 X^T W n (printed without minus)."""
+    rng = np.random.default_rng(31)
+    X, Y, b, l, cov = random_linear_ghm(rng)
+    n = Y.T @ l + b
+    W = np.linalg.inv(Y.T @ cov @ Y)
+    printed = np.linalg.solve(X.T @ W @ X, X.T @ W @ n)
+    res = linear_gauss_helmert(X, Y, b, l, cov)
+    np.testing.assert_allclose(res.x, -printed, atol=1e-10)
+    np.testing.assert_allclose(quasi_gauss_markov(X, Y, b, l, cov).x, res.x, atol=1e-10)
+
+
+def test_erratum_165_third_pinv_relation():
+    """(1.65): (U A A_U^+)^T = U A A_U^+ holds; the printed right side U A A^+ does not."""
+    rng = np.random.default_rng(32)
+    A, U = rng.standard_normal((4, 2)), random_spd(rng, 4)
+    P = weighted_pinv(A, U)
+    np.testing.assert_allclose((U @ A @ P).T, U @ A @ P, atol=1e-10)
+    assert not np.allclose((U @ A @ P).T, U @ A @ np.linalg.pinv(A))
+
+
+def test_erratum_186_rotation_correction():
+    """(1.86)/(1.87): with R = R(dr) R^a, dr = vee log(R R^a^T); log(R^T R^a) gives -R^a^T dr."""
+    rng = np.random.default_rng(33)
+    Ra = so3_exp(rng.normal(size=3))
+    dr = 1e-2 * rng.normal(size=3)
+    R = so3_exp(dr) @ Ra
+    np.testing.assert_allclose(so3_log(R @ Ra.T), dr, atol=1e-12)
+    np.testing.assert_allclose(so3_log(R.T @ Ra), -Ra.T @ dr, atol=1e-12)
+    assert not np.allclose(so3_log(R.T @ Ra), dr, atol=1e-4)
+
+
+def test_erratum_199_contradictions_linearized_at_fitted():
+    """(1.99)/(1.111): c_g = -g(x, l) is only first order; at the estimate the step from
+    c_g = -g(x, y) + Y^T v is zero, the step from the printed form is not."""
+    rng = np.random.default_rng(34)
+    _, L, cov = circle_data(rng, s=0.1)
+    res = gauss_helmert(circle_g, L, cov, np.array([1.0, 2, 3]), jac_x=circle_jx,
+                        jac_y=circle_jy)
+    A, B = circle_jx(res.x, res.y), circle_jy(res.x, res.y)
+    W = np.linalg.inv(B @ cov @ np.swapaxes(B, -1, -2))
+    N = np.einsum("icu,icd,idw->uw", A, W, A)
+
+    def step(cg):
+        return np.linalg.solve(N, np.einsum("icu,icd,id->u", A, W, cg)) / res.sigma_x
+
+    good = -circle_g(res.x, res.y) + np.einsum("icn,in->ic", B, res.v)
+    assert np.abs(step(good)).max() < 1e-8
+    assert np.abs(step(-circle_g(res.x, L))).max() > 1e-2
