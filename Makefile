@@ -77,7 +77,7 @@ lint: $(STAMP)
 	$(BIN)/ruff check src tests .ci book/_ext benchmarks
 
 bench: $(STAMP)
-	$(BIN)/pytest benchmarks --benchmark-enable --benchmark-only -p no:cacheprovider
+	$(BIN)/pytest benchmarks tests --benchmark-enable --benchmark-only -p no:cacheprovider
 
 check-render: $(STAMP)
 	$(BIN)/python .ci/check_rendered_book.py _build/html
