@@ -741,7 +741,8 @@ def rotation_from_normals_sign_free(N, Np, weights=None):
     Bm = blk.reshape(blk.shape[:-4] + (blk.shape[-4] * 3, 9))
     _, sv, Vt = np.linalg.svd(Bm)
     if np.any(sv[..., -2] < 1e-10 * sv[..., 0]):
-        raise DegenerateGeometryError("the normals do not determine the rotation (parallel?)")
+        raise DegenerateGeometryError("the normals do not determine the rotation linearly "
+                                      "(parallel or coplanar normals)")
     r = Vt[..., -1, :]
     Rt = np.swapaxes(r.reshape(r.shape[:-1] + (3, 3)), -1, -2)      # column-major vec
     U, _, Vt2 = np.linalg.svd(Rt)
