@@ -98,10 +98,10 @@ def _t(A):
 
 def _block(A, B, C, D):
     """Stack 3x3 blocks [[A, B], [C, D]] (broadcast over leading axes) into (..., 6, 6)."""
-    A, B, C, D = np.broadcast_arrays(A, B, C, D)
-    top = np.concatenate([A, B], -1)
-    bottom = np.concatenate([C, D], -1)
-    return np.concatenate([top, bottom], -2)
+    shape = np.broadcast_shapes(A.shape, B.shape, C.shape, D.shape)
+    out = np.empty(shape[:-2] + (6, 6))
+    out[..., :3, :3], out[..., :3, 3:], out[..., 3:, :3], out[..., 3:, 3:] = A, B, C, D
+    return out
 
 
 def _zeros33(*arrays):
@@ -441,6 +441,15 @@ class UncertainMotion:
     def from_rt(cls, R, Z, cov, representation="s"):
         return cls(motion_matrix(R, Z), cov, representation)
 
+    @classmethod
+    def _trusted(cls, M, cov, representation):
+        """Result of a propagation: positive semidefinite by construction, not re-validated."""
+        obj = object.__new__(cls)
+        object.__setattr__(obj, "M", M)
+        object.__setattr__(obj, "cov", cov)
+        object.__setattr__(obj, "representation", representation)
+        return obj
+
     @property
     def R(self):
         return self.M[..., :3, :3]
@@ -467,13 +476,14 @@ class UncertainMotion:
         _rep(representation)
         if representation == self.representation:
             return self
-        cov = convert_covariance(self.cov, self.Z, self.representation, representation)
-        return UncertainMotion(self.M, cov, representation)
+        J = J_s_zeta(self.Z) if representation == "s" else J_zeta_s(self.Z)
+        return UncertainMotion._trusted(self.M, _sandwich(J, self.cov), representation)
 
     def inverse(self):
         """Uncertain inverse, same representation (5.77)/(5.78), (5.95)/(5.97)."""
         J = inverse_jacobian(self.M, self.representation)
-        return UncertainMotion(motion_inverse(self.M), _sandwich(J, self.cov), self.representation)
+        return UncertainMotion._trusted(motion_inverse(self.M), _sandwich(J, self.cov),
+                                        self.representation)
 
     def sample(self, n, rng):
         """``n`` motions drawn from this distribution (twist normal), shape (n, ..., 4, 4)."""
@@ -485,7 +495,7 @@ class UncertainMotion:
         return x, perturb_motion(self.M, x, self.representation)
 
 
-def _as_pair(m1, m2, cross_cov, representation):
+def _as_pair(m1, m2, cross_cov, representation, check=True):
     rep = _rep(representation)
     if not isinstance(m1, UncertainMotion) or not isinstance(m2, UncertainMotion):
         raise TypeError("expected two UncertainMotion objects")
@@ -501,14 +511,14 @@ def _as_pair(m1, m2, cross_cov, representation):
         if J2 is not None:
             cross_cov = cross_cov @ _t(J2)
     m1, m2 = m1.to(rep), m2.to(rep)
-    if cross_cov is not None:
+    if cross_cov is not None and check:
         # the joint covariance must be positive semidefinite
         check_covariance(joint_covariance(m1.cov, m2.cov, cross_cov), 12, "joint covariance",
                          semidefinite=True)
     return m1, m2, cross_cov
 
 
-def concatenate(m2, m1, cross_cov=None, representation=None):
+def concatenate(m2, m1, cross_cov=None, representation=None, check=True):
     """Uncertain concatenation ``M = M2 M1`` of a possibly correlated pair.
 
     (5.79)-(5.82) for "s", (5.99)-(5.102) for "zeta".
@@ -522,24 +532,32 @@ def concatenate(m2, m1, cross_cov=None, representation=None):
         ordered ``(x1, x2)`` as in (5.79); expressed in the representations of ``m1`` and ``m2``.
     representation : {"s", "zeta"}, optional
         Of the result (and the propagation); default that of ``m2``.
+    check : bool
+        Verify that the joint covariance with ``cross_cov`` is positive semidefinite (an
+        eigenvalue decomposition of each 12x12 matrix, the most expensive step for large batches).
+
+    Raises
+    ------
+    CovarianceError
+        If the joint covariance is not positive semidefinite.
     """
     rep = m2.representation if representation is None else representation
-    m1, m2, C = _as_pair(m1, m2, cross_cov, rep)
+    m1, m2, C = _as_pair(m1, m2, cross_cov, rep, check)
     J1, J2 = concatenation_jacobians(m2.M, m1.M, rep)
-    return UncertainMotion(m2.M @ m1.M, propagate_pair(J1, J2, m1.cov, m2.cov, C), rep)
+    return UncertainMotion._trusted(m2.M @ m1.M, propagate_pair(J1, J2, m1.cov, m2.cov, C), rep)
 
 
-def relative(m1, m2, cross_cov=None, representation=None):
+def relative(m1, m2, cross_cov=None, representation=None, check=True):
     """Uncertain relative motion ``M12 = M1^-1 M2`` of a possibly correlated pair.
 
-    (5.83)-(5.87), (5.103)-(5.108). ``cross_cov = Cov(x1, x2)`` as in :func:`concatenate`;
-    the result is in ``representation`` (default that of ``m1``).
+    (5.83)-(5.87), (5.103)-(5.108). ``cross_cov = Cov(x1, x2)`` and ``check`` as in
+    :func:`concatenate`; the result is in ``representation`` (default that of ``m1``).
     """
     rep = m1.representation if representation is None else representation
-    m1, m2, C = _as_pair(m1, m2, cross_cov, rep)
+    m1, m2, C = _as_pair(m1, m2, cross_cov, rep, check)
     J1, J2 = relative_jacobians(m1.M, m2.M, rep)
-    return UncertainMotion(motion_inverse(m1.M) @ m2.M, propagate_pair(J1, J2, m1.cov, m2.cov, C),
-                           rep)
+    return UncertainMotion._trusted(motion_inverse(m1.M) @ m2.M,
+                                    propagate_pair(J1, J2, m1.cov, m2.cov, C), rep)
 
 
 def concatenate_rotations(q2, q1, cross_cov=None):
