@@ -501,3 +501,35 @@ def test_erratum_199_contradictions_linearized_at_fitted():
     good = -circle_g(res.x, res.y) + np.einsum("icn,in->ic", B, res.v)
     assert np.abs(step(good)).max() < 1e-8
     assert np.abs(step(-circle_g(res.x, L))).max() > 1e-2
+
+
+# ---------------------------------------------------------------- benchmarks (make bench)
+
+K_BENCH = 500
+
+
+@pytest.fixture(scope="module")
+def circle_batch():
+    rng = np.random.default_rng(40)
+    _, L, cov = circle_data(rng, I=25, s=0.02, K=K_BENCH)
+    return L, cov, np.tile([0.9, 2.1, 2.9], (K_BENCH, 1))
+
+
+@pytest.mark.benchmark
+def test_benchmark_ghm_circle_batched(benchmark, circle_batch):
+    L, cov, x0 = circle_batch
+    res = benchmark(gauss_helmert, circle_g, L, cov, x0, jac_x=circle_jx, jac_y=circle_jy)
+    assert np.all(res.converged)
+
+
+@pytest.mark.benchmark
+def test_benchmark_ghm_circle_loop(benchmark, circle_batch):
+    """The same K problems in a Python loop (the reference for the batched speed-up)."""
+    L, cov, x0 = circle_batch
+
+    def loop():
+        return [gauss_helmert(circle_g, L[k], cov, x0[k], jac_x=circle_jx, jac_y=circle_jy)
+                for k in range(K_BENCH)]
+
+    res = benchmark.pedantic(loop, rounds=1, iterations=1)
+    assert len(res) == K_BENCH
