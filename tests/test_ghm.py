@@ -439,6 +439,59 @@ def test_ghm_errors():
         gauss_helmert(bad_g, L, cov, np.array([0.5, 1.5, 2.0]))
 
 
+@settings(max_examples=25, deadline=None)
+@given(seed=st.integers(0, 2**32 - 1), scale=st.floats(0.01, 100.0),
+       shift=st.tuples(st.floats(-50, 50), st.floats(-50, 50)))
+def test_ghm_circle_invariances(seed, scale, shift):
+    """Property: translating the data translates the centre; scaling cov_ll by k leaves x and y
+    unchanged, multiplies cov_x by k and divides sigma0^2 by k."""
+    rng = np.random.default_rng(seed)
+    _, L, cov = circle_data(rng, I=12, s=0.05)
+    x0 = np.array([1.0, 2.0, 3.0])
+    kw = {"jac_x": circle_jx, "jac_y": circle_jy}
+    r0 = gauss_helmert(circle_g, L, cov, x0, **kw)
+    t = np.array(shift)
+    r1 = gauss_helmert(circle_g, L + t, cov, x0 + np.r_[t, 0.0], **kw)
+    np.testing.assert_allclose(r1.x, r0.x + np.r_[t, 0.0], atol=1e-8)
+    np.testing.assert_allclose(r1.cov_x, r0.cov_x, rtol=1e-6, atol=1e-12)
+    r2 = gauss_helmert(circle_g, L, scale * cov, x0, **kw)
+    np.testing.assert_allclose(r2.x, r0.x, atol=1e-9)
+    np.testing.assert_allclose(r2.y, r0.y, atol=1e-9)
+    np.testing.assert_allclose(r2.cov_x, scale * r0.cov_x, rtol=1e-6)
+    np.testing.assert_allclose(r2.sigma0_sq, r0.sigma0_sq / scale, rtol=1e-6)
+
+
+@settings(max_examples=25, deadline=None)
+@given(seed=st.integers(0, 2**32 - 1))
+def test_ghm_motion_frame_invariance(seed):
+    """Property: rotating the first point set by Q changes the estimated rotation to R Q^T."""
+    rng = np.random.default_rng(seed)
+    I = 6
+    P = rng.uniform(-1, 1, (I, 3))
+    R0, t0 = so3_exp(rng.normal(size=3)), rng.normal(size=3)
+    cov = 1e-4 * np.eye(6)
+    L = np.concatenate([P, P @ R0.T + t0], -1) + 1e-2 * rng.standard_normal((I, 6))
+
+    def g(x, y):
+        R = x[..., :9].reshape(x.shape[:-1] + (3, 3))
+        return (y[..., 3:] - np.einsum("...ij,...nj->...ni", R, y[..., :3])
+                - x[..., None, 9:])
+
+    def ux(x, dx):
+        R = so3_exp(dx[..., :3]) @ x[..., :9].reshape(x.shape[:-1] + (3, 3))
+        return np.concatenate([R.reshape(x.shape[:-1] + (9,)), x[..., 9:] + dx[..., 3:]], -1)
+
+    x0 = np.concatenate([R0.ravel(), t0])
+    r0 = gauss_helmert(g, L, cov, x0, update_x=ux, dof_x=6)
+    Q = so3_exp(rng.normal(size=3))
+    LQ = np.concatenate([L[:, :3] @ Q.T, L[:, 3:]], -1)
+    x0q = np.concatenate([(R0 @ Q.T).ravel(), t0])
+    r1 = gauss_helmert(g, LQ, cov, x0q, update_x=ux, dof_x=6)
+    np.testing.assert_allclose(r1.x[:9].reshape(3, 3), r0.x[:9].reshape(3, 3) @ Q.T, atol=1e-8)
+    np.testing.assert_allclose(r1.x[9:], r0.x[9:], atol=1e-8)
+    np.testing.assert_allclose(r1.sigma0_sq, r0.sigma0_sq, rtol=1e-6)
+
+
 # ---------------------------------------------------------------- errata of note 1
 
 
