@@ -229,6 +229,8 @@ def test_correlated_pair_mixed_representations():
     # mixed: m1 in s, m2 in zeta
     S12m = mo.J_s_zeta(M1[:3, 3]) @ S12
     np.testing.assert_allclose(mo.relative(s1, z2, S12m, "s").cov, ref.cov, atol=1e-14)
+    p1, p2, C = mo.pair_from_joint(M1, M2, cov, "zeta")
+    np.testing.assert_allclose(mo.relative(p1, p2, C, "s").cov, ref.cov, atol=1e-14)
     # an impossible cross covariance is rejected
     with pytest.raises(CovarianceError):
         mo.relative(z1, z2, 10 * np.eye(6) + S12)
@@ -437,3 +439,16 @@ def test_ray_pose_covariance_gauge():
     np.testing.assert_allclose(J @ Cz @ J.T, Cs, rtol=1e-6, atol=1e-14)
     Cz2, _ = mo.ray_pose_covariance(R, Z, P[::-1], 1e-4, "zeta")
     np.testing.assert_allclose(Cz2, Cz, rtol=1e-6, atol=1e-14)
+
+
+def test_batched_sampling_shapes():
+    rng = np.random.default_rng(21)
+    M = rand_motion(rng, (4,))
+    C = np.stack([rand_cov(rng) for _ in range(4)])
+    for rep in REPS:
+        m = mo.UncertainMotion(M, C, rep)
+        x, S = m.sample_twists(3, rng)
+        assert x.shape == (3, 4, 6) and S.shape == (3, 4, 4, 4)
+        np.testing.assert_allclose(mo.motion_deviation(S, M, rep), x, atol=1e-12)
+    q = mo.UncertainRotation(M[:, :3, :3], C[:, :3, :3])
+    assert q.sample(5, rng).shape == (5, 4, 3, 3)

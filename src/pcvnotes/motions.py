@@ -71,6 +71,7 @@ __all__ = [
     "relative_rotations",
     "joint_covariance",
     "split_joint_covariance",
+    "pair_from_joint",
     "euler_matrix",
     "euler_jacobian",
     "euler_jacobian_inv",
@@ -587,6 +588,20 @@ def split_joint_covariance(cov):
     if 2 * d != cov.shape[-1]:
         raise ShapeError("a joint covariance of a pair must have even size")
     return cov[..., :d, :d], cov[..., d:, d:], cov[..., :d, d:]
+
+
+def pair_from_joint(M1, M2, cov_joint, representation="s"):
+    """A correlated pair from its joint covariance (..., 12, 12) of ``(x1, x2)`` (5.79)/(5.157).
+
+    Returns
+    -------
+    (UncertainMotion, UncertainMotion, cross_cov)
+        Ready for :func:`concatenate` and :func:`relative`.
+    """
+    cov_joint = check_covariance(cov_joint, 12, "cov_joint", semidefinite=True)
+    S11, S22, S12 = split_joint_covariance(cov_joint)
+    return (UncertainMotion(M1, S11, representation), UncertainMotion(M2, S22, representation),
+            S12)
 
 
 # --------------------------------------------------------------------------------------------
