@@ -338,7 +338,7 @@ def triangulate_ml_ghm(Z, d, sigma=1.0, x0=None, tol=1e-8, maxiter=20):
     a Gauss-Markov model written as K groups of a Gauss-Helmert model. The Jacobian is
     ``A_k = J_k^T (I - u_k u_k^T) / s_k`` (book {eq}`tri-eq-jacobian`). One batched call of
     :func:`pcvnotes.ghm.gauss_helmert` iterates all point sets at once. The generic estimator
-    is about ten times slower than :func:`triangulate_ml`, which solves the same model with
+    is 2-3 times slower than :func:`triangulate_ml`, which solves the same model with
     the 3x3 normal equations directly; the book asserts that both agree. ``sigma0_sq`` is the
     estimated variance factor with redundancy ``2K - 3`` ((10.20), corrected, book
     {eq}`tri-eq-variance-factor`); ``cov_x`` is replaced by :func:`triangulation_covariance` at
