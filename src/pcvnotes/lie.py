@@ -3,7 +3,7 @@
 Conventions (book: :doc:`/book/notation`): a rotation vector ``r`` has angle ``|r|`` and axis
 ``r/|r|``; ``R(r) = exp(S(r))``. A motion is the 4x4 matrix ``M = [[R, T], [0, 1]]`` acting on
 homogeneous points, ``X' = M X``. Its exponential twist is ``s = (r, t)`` (rotation part first) with
-``M = exp(hat(s))``, so ``R = R(r)`` and ``T = V(r) t`` (Förstner note 5, (5.56)-(5.58)).
+``M = exp(hat(s))``, so ``R = R(r)`` (5.57) and ``T = V(r) t`` (Förstner note 5, (5.56), (5.58)).
 
 All functions accept leading batch axes and broadcast; they never loop in Python. The closed forms
 switch to Taylor series near angle 0 and to the symmetric part of ``R`` near angle pi, where the
@@ -81,7 +81,7 @@ def _coefficients(theta):
 
 
 def so3_exp(r):
-    """Rotation matrix ``R(r) = exp(S(r)) = I + sin(t)/t S + (1-cos t)/t^2 S^2`` (Rodrigues).
+    """Rotation ``R(r) = exp(S(r)) = I + sin(t)/t S + (1-cos t)/t^2 S^2`` (Rodrigues, (5.57)).
 
     Parameters
     ----------
@@ -148,7 +148,10 @@ def so3_log(R):
 
 
 def so3_left_jacobian(r):
-    """``V(r) = I + (1-cos t)/t^2 S(r) + (t - sin t)/t^3 S(r)^2`` (note 5, (5.57)).
+    """``V(r) = I + (1-cos t)/t^2 S(r) + (t - sin t)/t^3 S(r)^2`` (note 5, (5.58), corrected).
+
+    The note prints the last coefficient as ``(1 - sin t)/t^3``; the series
+    ``sum_n S^n/(n+1)!`` it gives in the same line sums to ``(t - sin t)/t^3`` (see the errata).
 
     It is the left Jacobian of SO(3) and maps the translational part ``t`` of the exponential
     twist to the translation ``T = V(r) t`` of the motion.
@@ -168,7 +171,10 @@ def so3_left_jacobian(r):
 
 
 def so3_left_jacobian_inv(r):
-    """``V(r)^-1 = I - S(r)/2 + (1 - (t/2) cot(t/2))/t^2 S(r)^2`` (note 5, (5.58)).
+    """``V(r)^-1 = I - S(r)/2 + (1 - (t/2) cot(t/2))/t^2 S(r)^2``, the inverse of (5.58).
+
+    The note gives no closed form of the inverse; this one is checked by ``V V^-1 = I`` in the
+    tests at angles from 0 to pi.
 
     Raises
     ------

@@ -112,7 +112,7 @@ def test_mean(samples, mean, cov, alpha=0.001):
     d = x.mean(0) - mu
     stat = float(n * d @ np.linalg.solve(cov, d))
     upper = float(_st.chi2.ppf(1 - _alpha(alpha), u))
-    return TestResult("mean test", stat, u, 0.0, upper, alpha, stat <= upper,
+    return TestResult("mean test", stat, u, 0.0, upper, alpha, bool(stat <= upper),
                       float(_st.chi2.sf(stat, u)))
 
 
@@ -151,7 +151,7 @@ def test_covariance(samples, cov, mean=None, alpha=0.001, correction=True):
         stat *= 1 - (2 * u + 1 - 2 / (u + 1)) / (6 * nu)
     dof = u * (u + 1) // 2
     upper = float(_st.chi2.ppf(1 - _alpha(alpha), dof))
-    return TestResult("covariance test", float(stat), dof, 0.0, upper, alpha, stat <= upper,
+    return TestResult("covariance test", float(stat), dof, 0.0, upper, alpha, bool(stat <= upper),
                       float(_st.chi2.sf(stat, dof)))
 
 
