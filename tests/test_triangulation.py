@@ -259,3 +259,12 @@ def test_reweighting_bias_predicted():
     cov_mean = pst.empirical_covariance(diff) + 1e-18 * np.eye(3)
     assert pst.test_mean(diff, pred, cov_mean).accepted
     assert not pst.test_mean(diff, np.zeros(3), cov_mean).accepted
+
+
+@pytest.mark.parametrize("delta", [0.2, 1.0, 2.5, 2 * np.pi])
+def test_cap_lateral_rule(delta):
+    T, Z0, sig = 3000, 10.0, 1e-3
+    C = tr.triangulation_covariance(np.zeros(3), tr.cap_centers(T, delta, Z0), sig)
+    lat = tr.rule_lateral_cap(T, Z0, delta, sig)
+    np.testing.assert_allclose(np.sqrt(C[0, 0]), lat, rtol=3e-3)
+    np.testing.assert_allclose(np.sqrt(C[1, 1]), lat, rtol=3e-3)

@@ -59,6 +59,7 @@ __all__ = [
     "rule_depth_line",
     "rule_depth_grid",
     "rule_depth_cap",
+    "rule_lateral_cap",
     "rule_depth_binocular",
     "rule_inverse_depth_binocular",
 ]
@@ -677,6 +678,18 @@ def rule_depth_cap(T, Z, delta, sigma, small_delta=False, printed=False):
     if printed:
         return np.sqrt(3.0 / T) * Z / q * sigma
     return np.sqrt(3.0 / (T * q)) * Z * sigma
+
+
+def rule_lateral_cap(T, Z, delta, sigma):
+    """Lateral standard deviation for T centres evenly on a spherical cap (note 9, (9.35)).
+
+    ``sqrt(6 / (T (4 + c + c^2))) Z sigma_alpha`` with ``c = cos(delta/2)``, the inverse square
+    root of ``N_11 = N_22`` in (9.35) (book {eq}`tri-eq-cap`); ``Z sigma / sqrt(T)`` for small
+    delta, ``sqrt(3 / (2 T)) Z sigma`` on the full sphere.
+    """
+    T = np.asarray(T, dtype=float)
+    c = np.cos(np.asarray(delta) / 2)
+    return np.sqrt(6.0 / (T * (4 + c + c**2))) * Z * sigma
 
 
 def rule_depth_binocular(D, b, sigma_delta=None, sigma_p=None, alpha=None, W=None):
