@@ -307,6 +307,10 @@ def test_ghm_circle_variants_agree():
     np.testing.assert_allclose(rd.x, r.x, atol=1e-12)
     np.testing.assert_allclose(rd.cov_x, r.cov_x, atol=1e-14)
     np.testing.assert_allclose(rd.y, r.y, atol=1e-12)
+    # batched dense covariance with batched observations
+    rdb = gauss_helmert((circle_g, circle_jx, circle_jy), np.stack([L, L]),
+                        np.stack([np.kron(np.eye(20), cov)] * 2), np.stack([x0, x0]))
+    np.testing.assert_allclose(rdb.x, np.stack([r.x, r.x]), atol=1e-12)
     rb = gauss_helmert(circle_g, L, np.broadcast_to(cov, (20, 2, 2)), x0, jac_x=circle_jx,
                        jac_y=circle_jy)
     np.testing.assert_allclose(rb.x, r.x, atol=1e-12)

@@ -479,7 +479,9 @@ def gauss_helmert(g, l, cov_ll, x0, *, jac_x=None, jac_y=None, update_x=None, up
     cov_ll : ndarray
         Covariance of the observation *corrections* (e per group, e = d unless the observations
         are redundantly represented): grouped model (e, e) shared by all groups, (..., I, e, e)
-        block-diagonal, or dense (I e, I e); dense model (..., N, N).
+        block-diagonal, or dense (..., I e, I e) (recognized by its size exceeding d; for a dense
+        covariance of redundantly represented observations with I e <= d use the dense model);
+        dense model (..., N, N).
     x0 : ndarray (*B, U) or object
         Approximate parameters, in any representation ``update_x`` understands.
     jac_x, jac_y : callable ``f(x, y)``, optional
@@ -587,8 +589,9 @@ def gauss_helmert(g, l, cov_ll, x0, *, jac_x=None, jac_y=None, update_x=None, up
     I = l_in.shape[-2]
     cov = check_covariance(cov_ll, None, "cov_ll")
     e = cov.shape[-1]
-    # a 2-D covariance larger than one group's observation vector is the dense (I e, I e) one
-    if cov.ndim == 2 and I > 1 and e > l_in.shape[-1]:
+    # a covariance larger than one group's observation vector is the dense (..., I e, I e) one
+    # (corrections never have more elements than the stored observations of a group)
+    if I > 1 and e > l_in.shape[-1]:
         if e % I:
             raise ShapeError(f"dense cov_ll of size {e} is not a multiple of I = {I} groups")
         # full covariance over all groups: one group of I*c constraints, block-diagonal Y^T
