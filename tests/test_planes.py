@@ -238,3 +238,57 @@ def test_two_step_is_unbiased_to_first_order_under_noise():
     Rr, Tr, lr = pl.similarity_from_planes_two_step(A, noisy)
     assert np.abs(Tr.mean(0) - T).max() < 5 * 1e-4 / np.sqrt(K) * 20
     assert abs(lr.mean() - lam) < 1e-4
+
+
+# --- mean plane and optimal motion (note 6, Sects. 6.4.3 and 6.5) ------------------------------
+
+def _frames(rng, n):
+    N = rng.standard_normal((n, 3))
+    N /= np.linalg.norm(N, axis=1, keepdims=True)
+    q1 = np.cross(N, [0.3, 0.5, 0.8])
+    q1 /= np.linalg.norm(q1, axis=1, keepdims=True)
+    return np.stack([q1, np.cross(N, q1), N], -1)
+
+
+def test_mean_plane_exact_and_monte_carlo():
+    rng = np.random.default_rng(10)
+    p = _plane()
+    I = 5
+    uv = rng.uniform(-2, 2, (I, 2))
+    X0 = p.X0 + uv @ p.Q[:, :2].T
+    Q = np.broadcast_to(p.Q, (I, 3, 3))
+    var = np.tile([1e-4, 1e-4, 4e-4], (I, 1))
+    m0, r0 = pl.mean_plane(X0, Q, var)
+    assert abs(abs(m0.normal @ p.normal) - 1) < 1e-12 and r0.redundancy == 3 * I - 3
+    K = 1500
+    e = rng.standard_normal((K, I, 3)) * np.sqrt(var)
+    Xo, Qo = pl.perturb_centroid_planes(X0, Q, e)
+    m, r = pl.mean_plane(Xo, Qo, var)
+    d = pl.reduced_deviation(m0, m.X0, m.normal)
+    assert stats.test_covariance(d, m0.cov_reduced, mean=np.zeros(3)).accepted
+    assert stats.test_variance_factor(r.sigma0_sq, r.redundancy).accepted
+
+
+def test_motion_from_planes_exact_sign_free_and_monte_carlo():
+    rng = np.random.default_rng(11)
+    I = 5
+    Q = _frames(rng, I)
+    X0 = rng.uniform(-2, 2, (I, 3))
+    R, T = so3_exp(np.array([0.3, -0.4, 0.5])), np.array([1.0, 2.0, -1.0])
+    var = np.tile([1e-4, 4e-6, 1.6e-5], (I, 1))
+    Qp = R @ Q
+    Qp_flipped = Qp * np.array([1.0, -1.0, -1.0])                 # opposite normal, same plane
+    Rh, Th, res = pl.motion_from_planes(X0, Q, var, X0 @ R.T + T, Qp_flipped, var)
+    np.testing.assert_allclose(Rh, R, atol=1e-10)
+    np.testing.assert_allclose(Th, T, atol=1e-10)
+    K = 800
+    a, Qa = pl.perturb_centroid_planes(X0, Q, rng.standard_normal((K, I, 3)) * np.sqrt(var))
+    b, Qb = pl.perturb_centroid_planes(X0 @ R.T + T, Qp,
+                                       rng.standard_normal((K, I, 3)) * np.sqrt(var))
+    Rk, Tk, rk = pl.motion_from_planes(a, Qa, var, b, Qb, var)
+    from pcvnotes.lie import so3_log
+    d = np.concatenate([so3_log(Rk @ R.T), Tk - T], -1)
+    assert stats.test_covariance(d, res.cov_x, mean=np.zeros(6)).accepted
+    assert not stats.test_covariance(d, 0.81 * res.cov_x, mean=np.zeros(6)).accepted
+    with pytest.raises(InsufficientDataError):
+        pl.motion_from_planes(X0[:2], Q[:2], var[:2], X0[:2], Q[:2], var[:2])

@@ -29,7 +29,7 @@ from .errors import (
     ShapeError,
 )
 from .ghm import gauss_helmert
-from .lie import skew
+from .lie import skew, so3_exp
 from .validation import check_covariance, check_finite, check_matrices, check_vectors
 
 __all__ = [
@@ -60,6 +60,8 @@ __all__ = [
     "similarity_from_planes_two_step",
     "similarity_matrix",
     "mean_plane",
+    "motion_from_planes",
+    "perturb_centroid_planes",
     "transform_planes",
 ]
 
@@ -911,3 +913,137 @@ def mean_plane(X0, Q, var, x0=None, tol=1e-10, maxiter=30):
     cov_A = J @ res.cov_x @ np.swapaxes(J, -1, -2)
     A = np.concatenate([x[..., :3], -x[..., 3:]], -1)
     return centroid_from_homogeneous(A, cov_A), res
+
+
+# ----------------------------------------------------------------------------------------------
+# optimal motion from plane pairs in centroid form (note 6, Sect. 6.5.3)
+
+
+def _apply_reduced(X0, Q, e):
+    """Centroid forms changed by reduced parameters ``e = [dq, dN_1, dN_2]`` (6.10): the centroid
+    moves along the normal, the frame rotates by ``r = e_2 q_2 - e_3 q_1`` so that
+    ``dN = r x N = e_2 q_1 + e_3 q_2``."""
+    X0n = X0 + e[..., :1] * Q[..., :, 2]
+    r = e[..., 1:2] * Q[..., :, 1] - e[..., 2:3] * Q[..., :, 0]
+    return X0n, so3_exp(r) @ Q
+
+
+def perturb_centroid_planes(X0, Q, e):
+    """Public form of :func:`_apply_reduced`: returns ``(X0, Q)`` of planes changed by the
+    reduced parameters ``e`` (..., 3); used to simulate uncertain planes in centroid form."""
+    return _apply_reduced(check_vectors(X0, 3, "X0"), check_matrices(Q, (3, 3), "Q"),
+                          check_vectors(e, 3, "e"))
+
+
+def motion_from_planes(X0, Q, var, X0p, Qp, varp, R0=None, T0=None, tol=1e-7, maxiter=30):
+    """Optimal motion ``X' = R X + T`` from corresponding planes in centroid form (note 6,
+    Sect. 6.5.3, Gauss-Helmert model).
+
+    Per pair the three constraints (6.154)-(6.155), (6.162) (written for this direction)::
+
+        g_i = [N'_i^T (R X0_i + T - X0'_i),  q'_i1^T R N_i,  q'_i2^T R N_i] = 0,
+
+    the observations are both planes with their reduced covariances ``Diag(var_i)``,
+    ``Diag(var'_i)`` (6.170); parameters ``dx = [dtheta, dT]`` with ``R := R(dtheta) R`` (6.172).
+    Solved by :func:`pcvnotes.ghm.gauss_helmert` (numerical Jacobians through the manifold
+    updates; their rounding limits the attainable ``tol`` to about 1e-8). The constraints do not
+    depend on the signs of the normals.
+
+    Parameters
+    ----------
+    X0, Q, var : ndarray (*B, I, 3), (*B, I, 3, 3), (*B, I, 3)
+        Planes of the first cloud; ``X0p, Qp, varp`` of the second, in the same order.
+    R0, T0 : ndarray (*B, 3, 3), (*B, 3), optional
+        Approximate motion; default: weighted two-step direct solution with the scale ignored.
+
+    Returns
+    -------
+    (R, T, GHMResult)
+        ``result.cov_x`` (*B, 6, 6) is the covariance of ``[dtheta, dT]`` (left perturbation),
+        redundancy ``3 I - 6``.
+    """
+    X0 = check_vectors(X0, 3, "X0")
+    X0p = check_vectors(X0p, 3, "X0p")
+    Q = check_matrices(Q, (3, 3), "Q")
+    Qp = check_matrices(Qp, (3, 3), "Qp")
+    var = check_vectors(var, 3, "var")
+    varp = check_vectors(varp, 3, "varp")
+    if np.any(var <= 0) or np.any(varp <= 0):
+        raise CovarianceError("the variances of the planes must be positive")
+    I = X0.shape[-2]
+    if I < 3:
+        raise InsufficientDataError("a motion from planes needs at least three plane pairs")
+    B = np.broadcast_shapes(X0.shape[:-2], Q.shape[:-3], X0p.shape[:-2], Qp.shape[:-3])
+    if R0 is None or T0 is None:
+        A = homogeneous_from_centroid(X0, Q[..., :, 2])
+        Ap = homogeneous_from_centroid(X0p, Qp[..., :, 2])
+        if I >= 4:
+            R_, T_, _ = similarity_from_planes_two_step(
+                A, Ap, weights_rot=1 / (var[..., 1] + var[..., 2] + varp[..., 1] + varp[..., 2]))
+            Ap_o = orient_plane_pairs(A, Ap, R_)
+            Nr = np.einsum("...ij,...nj->...ni", R_, A[..., :3])
+            T_ = np.linalg.lstsq(Nr, (-Ap_o[..., 3] + A[..., 3])[..., None], rcond=None)[0][
+                ..., 0] if not B else np.linalg.solve(
+                np.einsum("...ni,...nj->...ij", Nr, Nr),
+                np.einsum("...ni,...n->...i", Nr, -Ap_o[..., 3] + A[..., 3])[..., None])[..., 0]
+        else:
+            R_ = rotation_from_normals_sign_free(Q[..., :, 2], Qp[..., :, 2])
+            T_ = np.zeros(B + (3,))
+        R0 = R_ if R0 is None else R0
+        T0 = T_ if T0 is None else T0
+    R0 = np.broadcast_to(check_matrices(R0, (3, 3), "R0"), B + (3, 3))
+    T0 = np.broadcast_to(check_vectors(T0, 3, "T0"), B + (3,))
+    x0 = np.concatenate([R0.reshape(B + (9,)), T0], -1)
+
+    def pack(X0_, Q_, X0p_, Qp_):
+        return np.concatenate([X0_, Q_.reshape(Q_.shape[:-2] + (9,)), X0p_,
+                               Qp_.reshape(Qp_.shape[:-2] + (9,))], -1)
+
+    def unpack(y):
+        return (y[..., 0:3], y[..., 3:12].reshape(y.shape[:-1] + (3, 3)), y[..., 12:15],
+                y[..., 15:24].reshape(y.shape[:-1] + (3, 3)))
+
+    l = np.broadcast_to(pack(np.broadcast_to(X0, B + (I, 3)), np.broadcast_to(Q, B + (I, 3, 3)),
+                             np.broadcast_to(X0p, B + (I, 3)),
+                             np.broadcast_to(Qp, B + (I, 3, 3))), B + (I, 24)).copy()
+    cov = np.zeros(np.broadcast_shapes(var.shape[:-1], varp.shape[:-1]) + (6, 6))
+    idx = np.arange(3)
+    cov[..., idx, idx] = var
+    cov[..., idx + 3, idx + 3] = varp
+
+    def g(x, y):
+        R = x[..., :9].reshape(x.shape[:-1] + (3, 3))[..., None, :, :]
+        T = x[..., None, 9:12]
+        a, Qa, b, Qb = unpack(y)
+        RN = np.einsum("...ij,...j->...i", R, Qa[..., :, 2])
+        RX = np.einsum("...ij,...j->...i", R, a)
+        return np.stack([np.einsum("...i,...i->...", Qb[..., :, 2], RX + T - b),
+                         np.einsum("...i,...i->...", Qb[..., :, 0], RN),
+                         np.einsum("...i,...i->...", Qb[..., :, 1], RN)], -1)
+
+    def update_x(x, dx):
+        R = x[..., :9].reshape(x.shape[:-1] + (3, 3))
+        Rn = so3_exp(dx[..., :3]) @ R
+        return np.concatenate([Rn.reshape(x.shape[:-1] + (9,)), x[..., 9:] + dx[..., 3:]], -1)
+
+    def update_y(y, dy):
+        a, Qa, b, Qb = unpack(y)
+        a, Qa = _apply_reduced(a, Qa, dy[..., :3])
+        b, Qb = _apply_reduced(b, Qb, dy[..., 3:])
+        return pack(a, Qa, b, Qb)
+
+    def residual(y, ll):
+        out = []
+        for (ya, Qy), (la, Ql) in zip((unpack(y)[:2], unpack(y)[2:]),
+                                      (unpack(ll)[:2], unpack(ll)[2:])):
+            Ny = Qy[..., :, 2] * np.sign(np.einsum("...i,...i->...", Qy[..., :, 2],
+                                                   Ql[..., :, 2]))[..., None]
+            out.append(np.stack([np.einsum("...i,...i->...", Ql[..., :, 2], ya - la),
+                                 np.einsum("...i,...i->...", Ql[..., :, 0], Ny),
+                                 np.einsum("...i,...i->...", Ql[..., :, 1], Ny)], -1))
+        return np.concatenate(out, -1)
+
+    res = gauss_helmert(g, l, cov, x0, update_x=update_x, update_y=update_y, residual=residual,
+                        tol=tol, maxiter=maxiter, dof_x=6)
+    R = res.x[..., :9].reshape(B + (3, 3))
+    return R, res.x[..., 9:], res
