@@ -408,13 +408,20 @@ def _sub(y, l):
 
 
 def _numeric_jac_x(g, update_x, x, y, U, h=1e-6):
-    """Central differences of g w.r.t. the U parameter corrections (one call pair per u)."""
+    """Central differences of g w.r.t. the U parameter corrections (one call pair per u).
+
+    The step is ``h`` times ``max(1, |x_u|)`` when ``x`` is a plain vector of length U (largest
+    over batch axes), else ``h``.
+    """
+    scale = np.ones(U)
+    if isinstance(x, np.ndarray) and x.ndim >= 1 and x.shape[-1] == U:
+        scale = np.maximum(1.0, np.abs(x).reshape(-1, U).max(axis=0))
     cols = []
     for u in range(U):
         e = np.zeros(U)
-        e[u] = h
+        e[u] = h * scale[u]
         diff = np.asarray(g(update_x(x, e), y)) - np.asarray(g(update_x(x, -e), y))
-        cols.append(diff / (2 * h))
+        cols.append(diff / (2 * e[u]))
     return np.stack(cols, axis=-1)
 
 
