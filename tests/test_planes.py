@@ -292,3 +292,28 @@ def test_motion_from_planes_exact_sign_free_and_monte_carlo():
     assert not stats.test_covariance(d, 0.81 * res.cov_x, mean=np.zeros(6)).accepted
     with pytest.raises(InsufficientDataError):
         pl.motion_from_planes(X0[:2], Q[:2], var[:2], X0[:2], Q[:2], var[:2])
+
+
+def test_mean_plane_algebraic_exact_and_sandwich():
+    rng = np.random.default_rng(12)
+    p = _plane()
+    I = 6
+    X0 = p.X0 + rng.uniform(-2, 2, (I, 2)) @ p.Q[:, :2].T
+    Q = np.broadcast_to(p.Q, (I, 3, 3))
+    var = np.tile([1e-4, 1e-4, 4e-4], (I, 1))
+    A = pl.homogeneous_from_centroid(X0, Q[..., :, 2])
+    Am, Cm = pl.mean_plane_algebraic(-2 * A, 4 * pl.homogeneous_covariance(X0, Q, var))
+    At = p.A
+    assert abs(abs(Am @ At) / (np.linalg.norm(Am) * np.linalg.norm(At)) - 1) < 1e-12
+    K = 2000
+    Xo, Qo = pl.perturb_centroid_planes(X0, Q, rng.standard_normal((K, I, 3)) * np.sqrt(var))
+    Ak, _ = pl.mean_plane_algebraic(pl.homogeneous_from_centroid(Xo, Qo[..., :, 2]),
+                                    pl.homogeneous_covariance(Xo, Qo, var))
+    Jt = np.zeros((4, 3))
+    Jt[:3, :2] = np.linalg.svd(At[None, :3])[2][1:].T
+    Jt[3, 2] = 1.0
+    s = np.sign(Am[:3] @ At[:3])
+    d = (Ak * np.sign(Ak[:, :3] @ At[:3])[:, None] - s * Am) @ Jt
+    assert stats.test_covariance(d, Jt.T @ Cm @ Jt, mean=np.zeros(3)).accepted
+    with pytest.raises(DegenerateGeometryError):
+        pl.mean_plane_algebraic(np.c_[A[:, :3], np.zeros(I)], np.eye(4) * np.ones((I, 1, 1)))

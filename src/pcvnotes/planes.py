@@ -60,6 +60,7 @@ __all__ = [
     "similarity_from_planes_two_step",
     "similarity_matrix",
     "mean_plane",
+    "mean_plane_algebraic",
     "motion_from_planes",
     "perturb_centroid_planes",
     "transform_planes",
@@ -1047,3 +1048,60 @@ def motion_from_planes(X0, Q, var, X0p, Qp, varp, R0=None, T0=None, tol=1e-7, ma
                         tol=tol, maxiter=maxiter, dof_x=6)
     R = res.x[..., :9].reshape(B + (3, 3))
     return R, res.x[..., 9:], res
+
+
+def mean_plane_algebraic(A, cov_A):
+    """Algebraic (suboptimal) mean of uncertain planes and its covariance (note 6, Sect. 6.4.2).
+
+    Each plane ``A_j = [N_j; -D_j]`` (Euclideanly normalized here) gives the three constraints
+    ``X_j A = 0`` with ``X_j = [-D_j I_3 | -N_j]`` (the last three rows of
+    ``Pi_bar(A_j) A = 0``, (6.108)-(6.110); they need ``D_j != 0``). The mean is the right
+    singular vector of the stacked ``3J x 4`` matrix (6.111)-(6.112), Euclideanly normalized.
+    Its first-order covariance is the sandwich (6.113)-(6.119)::
+
+        Sigma_ArAr = X_r^+ Z Sigma_yy Z^T X_r^+T,  X_r = X J_r(A),  Z = Diag(Z_j J_r(A)),
+        Z_j = [D I_3 | N],  Sigma_yy = Diag(J_r^T Sigma_AjAj J_r),  Sigma_AA = J_r Sigma_ArAr J_r^T
+
+    with ``J_r(A) = [[null(N^T), 0], [0, 1]]`` (6.107).
+
+    Parameters
+    ----------
+    A : ndarray (*B, J, 4); cov_A : ndarray (*B, J, 4, 4)
+
+    Returns
+    -------
+    (A_mean (*B, 4), cov (*B, 4, 4))
+    """
+    A = check_vectors(A, 4, "A")
+    cov_A = check_matrices(cov_A, (4, 4), "cov_A")
+    n = np.linalg.norm(A[..., :3], axis=-1, keepdims=True)
+    A = A / n
+    cov_A = cov_A / (n[..., None] ** 2)
+    J = A.shape[-2]
+    if J < 2:
+        raise InsufficientDataError("averaging needs at least two planes")
+    D = -A[..., 3]
+    if np.any(np.abs(D) < 1e-9):
+        raise DegenerateGeometryError("a plane passes through the origin (D = 0): the three "
+                                      "constraints (6.109) vanish; shift the coordinate system")
+    Xj = np.zeros(A.shape[:-1] + (3, 4))
+    Xj[..., :3] = -D[..., None, None] * np.eye(3)
+    Xj[..., 3] = -A[..., :3]
+    Xs = Xj.reshape(A.shape[:-2] + (3 * J, 4))
+    Am = np.linalg.svd(Xs)[2][..., -1, :]
+    Am = Am / np.linalg.norm(Am[..., :3], axis=-1, keepdims=True)
+    Am = Am * np.sign(np.einsum("...i,...i->...", Am[..., :3], A[..., 0, :3]))[..., None]
+    Jr = np.zeros(Am.shape[:-1] + (4, 3))
+    Jr[..., :3, :2] = _null3(Am[..., :3])
+    Jr[..., 3, 2] = 1.0
+    Xr = Xs @ Jr                                                   # (*B, 3J, 3)
+    Zj = np.zeros(Am.shape[:-1] + (3, 4))
+    Zj[..., :3] = -Am[..., 3, None, None] * np.eye(3)              # D I_3 with D = -A_4
+    Zj[..., 3] = Am[..., :3]
+    ZJ = Zj @ Jr                                                   # (*B, 3, 3), same for all j
+    S_yy = np.swapaxes(Jr, -1, -2)[..., None, :, :] @ cov_A @ Jr[..., None, :, :]   # (*B,J,3,3)
+    S_zz = ZJ[..., None, :, :] @ S_yy @ np.swapaxes(ZJ, -1, -2)[..., None, :, :]
+    Xr_pinv = np.linalg.pinv(Xr)                                   # (*B, 3, 3J)
+    Pj = Xr_pinv.reshape(Xr_pinv.shape[:-1] + (J, 3))              # (*B, 3, J, 3)
+    cov_r = np.einsum("...ajb,...jbc,...djc->...ad", Pj, S_zz, Pj)
+    return Am, Jr @ cov_r @ np.swapaxes(Jr, -1, -2)
