@@ -18,6 +18,7 @@ from pcvnotes.ghm import (
     gauss_helmert,
     gauss_markov,
     linear_gauss_helmert,
+    pinv_gauss_helmert,
     quasi_gauss_markov,
     solve_spd,
     weighted_pinv,
@@ -178,6 +179,20 @@ def test_quasi_gauss_markov_equals_joint():
     r2 = quasi_gauss_markov(X, Y, b, l, cov)
     for a in ("x", "y", "v", "cov_x", "cov_y", "sigma0_sq"):
         np.testing.assert_allclose(getattr(r1, a), getattr(r2, a), atol=1e-10, err_msg=a)
+
+
+def test_pinv_forms_equal_closed_form():
+    """Table 1.1: the pseudo-inverse solutions equal the closed form, for all six rows."""
+    rng = np.random.default_rng(12)
+    X, Y, b, l, cov = random_linear_ghm(rng)
+    A = rng.standard_normal((7, 2))
+    for Xk, Yk, bk in ((X, Y, b), (A, -np.eye(7), rng.standard_normal(7)),
+                       (np.zeros((5, 0)), Y, b)):
+        for S in (cov, np.eye(7)):
+            r1 = linear_gauss_helmert(Xk, Yk, bk, l, S)
+            r2 = pinv_gauss_helmert(Xk, Yk, bk, l, S)
+            for a in ("x", "y", "v", "cov_x", "sigma0_sq"):
+                np.testing.assert_allclose(getattr(r2, a), getattr(r1, a), atol=1e-10)
 
 
 def test_constraints_only():

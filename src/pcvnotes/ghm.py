@@ -36,6 +36,7 @@ __all__ = [
     "constraints_only",
     "quasi_gauss_markov",
     "weighted_pinv",
+    "pinv_gauss_helmert",
     "gauss_helmert",
     "solve_spd",
 ]
@@ -393,6 +394,51 @@ def quasi_gauss_markov(X, Y, b, l, cov_ll=None):
     cov_y = step2.cov_y + SY @ W_nn @ X @ step1.cov_x @ _mT(X) @ W_nn @ _mT(SY)
     return GHMResult(x=step1.x, cov_x=step1.cov_x, sigma0_sq=_sigma0(omega, R), redundancy=R,
                      y=step2.y, v=step2.v, omega=omega, cov_y=cov_y)
+
+
+def pinv_gauss_helmert(X, Y, b, l, cov_ll=None):
+    """Linear Gauss-Helmert model solved with weighted pseudo-inverses (note 1, (1.66)-(1.77)).
+
+    ``x_hat = -X^+_{W_nn} n(l)`` and ``y_hat = l - (Y^+_{Sigma_ll})^T g(x_hat, l)`` with
+    ``n = Y^T l + b``, ``W_nn = (Y^T Sigma_ll Y)^{-1}``, ``Y^+_{Sigma} = (Y^T Sigma Y)^{-1} Y^T
+    Sigma`` (Table 1.1, rows 1-6; book {ref}`ghm-sec-table`).  Same result as
+    :func:`linear_gauss_helmert`; ``X`` may have zero columns (constraints only) and ``Y = -I``
+    gives the Gauss-Markov model.
+
+    Returns
+    -------
+    GHMResult
+        ``x``, ``y``, ``v``, ``cov_x = (X^T W_nn X)^{-1}``, ``sigma0_sq``, ``redundancy``
+        (``cov_y`` is not computed: use :func:`linear_gauss_helmert` for it).
+    """
+    X = check_matrices(X, (None, None), "X")
+    G, U = X.shape[-2:]
+    Y = check_matrices(Y, (None, G), "Y")
+    N = Y.shape[-2]
+    l = check_finite(l, "l")
+    if l.shape[-1:] != (N,):
+        raise ShapeError(f"l must have shape (..., {N}), got {l.shape}")
+    b = np.zeros(G) if b is None else check_finite(b, "b")
+    cov_ll = np.eye(N) if cov_ll is None else check_covariance(cov_ll, N, "cov_ll")
+    R = G - U
+    if R < 0:
+        raise InsufficientDataError(f"redundancy R = G - U = {G} - {U} < 0: not enough constraints")
+    n = (_mT(Y) @ l[..., None])[..., 0] + b
+    cov_nn = _mT(Y) @ cov_ll @ Y
+    W_nn = solve_spd(cov_nn, name="Sigma_nn = Y^T Sigma_ll Y")
+    if U:
+        Xp = weighted_pinv(X, W_nn)                               # (1.68)
+        x = -(Xp @ n[..., None])[..., 0]
+        cov_x = solve_spd(_mT(X) @ W_nn @ X, name="normal matrix X^T W_nn X")
+    else:
+        x = np.zeros(n.shape[:-1] + (0,))
+        cov_x = np.zeros(X.shape[:-2] + (0, 0))
+    Yp = solve_spd(cov_nn, _mT(Y) @ cov_ll, name="Y^T Sigma_ll Y")   # Y^+_Sigma (1.70)
+    g_hat = (X @ x[..., None])[..., 0] + n
+    v = -(_mT(Yp) @ g_hat[..., None])[..., 0]
+    omega = np.einsum("...g,...g->...", g_hat, (W_nn @ g_hat[..., None])[..., 0])
+    return GHMResult(x=x, cov_x=cov_x, sigma0_sq=_sigma0(omega, R), redundancy=R, y=l + v, v=v,
+                     omega=omega)
 
 
 # ----------------------------------------------------------------------------------------------
