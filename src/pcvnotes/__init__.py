@@ -2,7 +2,8 @@
 
 Modules: :mod:`~pcvnotes.lie` (rotations and motions), :mod:`~pcvnotes.stats` (tests on Monte
 Carlo samples), :mod:`~pcvnotes.symbolic` (sympy helpers), :mod:`~pcvnotes.validation` (input
-checks), and one module per chapter topic (``ghm``, ``rao``, ``means``, ``motions``, ``probes``).
+checks), and one module per chapter topic (``ghm``, ``rao``, ``means``, ``motions``, ``planes``,
+``triangulation``, ``probes``).
 """
 
 from .errors import (
