@@ -317,3 +317,33 @@ def test_mean_plane_algebraic_exact_and_sandwich():
     assert stats.test_covariance(d, Jt.T @ Cm @ Jt, mean=np.zeros(3)).accepted
     with pytest.raises(DegenerateGeometryError):
         pl.mean_plane_algebraic(np.c_[A[:, :3], np.zeros(I)], np.eye(4) * np.ones((I, 1, 1)))
+
+
+@settings(max_examples=40, deadline=None)
+@given(vec3, vec3, st.floats(1e-3, 1.0), st.floats(1e-3, 1.0), st.floats(1e-3, 1.0),
+       st.floats(0.2, 5.0))
+def test_property_centroid_homogeneous_round_trip(r, X0, v1, v2, v3, scale):
+    Q = so3_exp(r)
+    var = np.array([v1, min(v2, v3), max(v2, v3)])
+    if var[2] / var[1] - 1 < 1e-6:                       # q1, q2 undetermined for equal tilts
+        return
+    C = pl.homogeneous_covariance(X0, Q, var)
+    b = pl.centroid_from_homogeneous(-scale * pl.homogeneous_from_centroid(X0, Q[:, 2]),
+                                     scale**2 * C)
+    np.testing.assert_allclose(b.X0, X0, atol=1e-8 * (1 + np.abs(X0).max()))
+    np.testing.assert_allclose(b.var, var, rtol=1e-6)
+    np.testing.assert_allclose(np.abs(np.einsum("ij,ij->j", b.Q, Q)), 1, atol=1e-6)
+    np.testing.assert_allclose(np.linalg.det(b.Q), 1.0)
+
+
+@settings(max_examples=30, deadline=None)
+@given(st.integers(0, 2**31 - 1), vec3, vec3)
+def test_property_plane_fit_is_equivariant_under_motion(seed, r, T):
+    rng = np.random.default_rng(seed)
+    X = rng.standard_normal((10, 3)) * [2.0, 1.0, 0.05]
+    R = so3_exp(r)
+    f = pl.fit_plane_isotropic(X)
+    g = pl.fit_plane_isotropic(X @ R.T + T)
+    np.testing.assert_allclose(g.X0, R @ f.X0 + T, atol=1e-9)
+    np.testing.assert_allclose(g.var, f.var, rtol=1e-8)
+    assert abs(abs(g.normal @ (R @ f.normal)) - 1) < 1e-9

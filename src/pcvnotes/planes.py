@@ -180,7 +180,7 @@ def centroid_from_moments(m, estimate_variance=False):
     The plane passes through the weighted centroid ``X0 = m_{100..001}/m000`` (6.40)-(6.42);
     ``Q`` holds the eigenvectors of the moment matrix ``M = sum_i w_i (X_i - X0)(X_i - X0)^T``
     (6.18), eigenvalues in decreasing order (6.21), normal ``N = q3`` (6.22, corrected: the
-    printed ``e3^T Q`` is the third *row*). Variances (6.24), book {eq}`plane-eq-theoretical`::
+    printed ``e3^T Q`` is the third *row*; book {eq}`plane-eq-moment-matrix`). Variances (6.24)::
 
         sigma_q^2 = 1 / m000,  sigma_phi^2 = 1 / lambda_1,  sigma_psi^2 = 1 / lambda_2
 
@@ -408,7 +408,8 @@ def plane_null_basis(A):
 
 
 def conditioning_matrix(X):
-    """Conditioning ``M = [[I/s, -mu/s], [0, 1]]`` of points (7.7)-(7.8).
+    """Conditioning ``M = [[I/s, -mu/s], [0, 1]]`` of points (7.7)-(7.8), book
+    {eq}`plane-eq-uncondition`.
 
     ``mu`` is the mean point, ``s = sqrt(tr(Cov_emp(X)) / 3)`` the RMS spread per coordinate.
     Points transform as ``X^c = M X``, planes contragrediently, ``A = M^T A^c`` (corrected (7.10)).
@@ -677,7 +678,8 @@ def similarity_from_planes_one_step(A, Ap):
     """One-step direct similarity from I >= 4 plane pairs, normals of any sign (8.11)-(8.17).
 
     Each pair gives ``Pi_bar(A_i) H^T A'_i = 0``, i.e. ``(A'_i^T kron Pi_bar(A_i)) h = 0`` with
-    ``h`` the row-major ``vec`` of ``H`` (corrected (8.12): ``A'_i``, not ``A_i``). The three
+    ``h`` the row-major ``vec`` of ``H`` (corrected (8.12): ``A'_i``, not ``A_i``; book
+    {eq}`plane-eq-one-step`). The three
     entries ``H[3, :3]`` are zero, leaving 13 unknowns (12 up to scale; printed: 12 columns).
     ``h`` is the right singular vector of the smallest singular value; its sign is fixed by
     ``H[3, 3] > 0`` (otherwise (8.17) returns a reflection), and the affine block is projected
