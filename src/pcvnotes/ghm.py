@@ -166,8 +166,17 @@ def solve_spd(N, rhs=None, name="normal matrix"):
 
 
 def _quad(v, cov):
-    """v^T cov^{-1} v, batched."""
-    return np.einsum("...i,...i->...", v, np.linalg.solve(cov, v[..., None])[..., 0])
+    """v^T cov^{-1} v over the batch axes of v.
+
+    A covariance without batch axes is shared by every batch entry: it is solved once with all
+    entries as right-hand sides, instead of being broadcast and factored once per entry.
+    """
+    if cov.ndim == 2:
+        n = cov.shape[-1]
+        w = np.linalg.solve(cov, v.reshape(-1, n).T).T.reshape(v.shape)
+    else:
+        w = np.linalg.solve(cov, v[..., None])[..., 0]
+    return np.einsum("...i,...i->...", v, w)
 
 
 def _sigma0(omega, R):
@@ -326,7 +335,7 @@ def gauss_markov(A, l, cov_ll=None, b=None):
     x = (cov_x @ (_mT(WA) @ (l - b)[..., None]))[..., 0]
     y = (A @ x[..., None])[..., 0] + b
     v = y - l
-    omega = _quad(v, np.broadcast_to(cov_ll, v.shape + (N,)))
+    omega = _quad(v, cov_ll if cov_ll.ndim == 2 else np.broadcast_to(cov_ll, v.shape + (N,)))
     cov_y = A @ cov_x @ _mT(A)
     return GHMResult(x=x, cov_x=cov_x, sigma0_sq=_sigma0(omega, R), redundancy=R, y=y, v=v,
                      omega=omega, cov_y=0.5 * (cov_y + _mT(cov_y)))
@@ -817,7 +826,8 @@ def _ghm_grouped(g, jac_x, jac_y, ux, uy, res_fn, l, cov, x, y0, tol, maxiter, s
     if fitted:
         cg, W, Nm, m = normal(gv, A, Bt, v)
     cov_x = solve_spd(Nm, name="normal matrix N = X^T W_gg X")
-    omega = np.sum(_quad(v, np.broadcast_to(cov, B + (I, e, e))), axis=-1)
+    omega = np.sum(_quad(v, cov if cov.ndim == 2 else np.broadcast_to(cov, B + (I, e, e))),
+                   axis=-1)
     omega_g = np.einsum("...ic,...icd,...id->...", cg, W, cg)
     return GHMResult(x=x, cov_x=cov_x, sigma0_sq=_sigma0(omega, R), redundancy=R, y=y, v=v,
                      omega=omega, iterations=it, converged=converged if B else bool(converged),
