@@ -170,3 +170,23 @@ def test_bad_input_is_rejected():
         lie.se3_log(bad)
     with pytest.raises(ShapeError):
         lie.se3_exp(np.zeros(5))
+
+
+def test_procrustes_rotation_recovers_rotation_and_stays_proper():
+    rng = np.random.default_rng(9)
+    R_true = lie.so3_exp(rng.normal(size=(50, 3)))
+    x = rng.normal(size=(50, 6, 3))
+    x -= x.mean(axis=1, keepdims=True)
+    y = np.einsum("nij,nkj->nki", R_true, x)
+    H = np.einsum("nki,nkj->nij", x, y)
+    assert np.abs(lie.procrustes_rotation(H) - R_true).max() < 1e-12
+    # a reflected configuration: the best proper rotation, never a reflection
+    mirrored = y * np.array([1.0, 1.0, -1.0])
+    Hm = np.einsum("nki,nkj->nij", x, mirrored)
+    R = lie.procrustes_rotation(Hm)
+    assert np.allclose(np.linalg.det(R), 1.0)
+    assert np.all(np.linalg.det(lie.procrustes_rotation(Hm, proper=False)) < 0)
+    # it maximizes tr(R H) over proper rotations: no random rotation does better
+    trial = lie.so3_exp(rng.normal(size=(2000, 3)))
+    best = np.trace(R[0] @ Hm[0])
+    assert np.all(np.einsum("nij,ji->n", trial, Hm[0]) <= best + 1e-12)

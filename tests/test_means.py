@@ -310,22 +310,6 @@ def test_benchmark_gls_mean(benchmark):
     benchmark(m.gls_mean, y, S)
 
 
-def test_ellipse_points_and_coverage():
-    cov = np.array([[4.0, 1.0], [1.0, 0.5]])
-    pts = m.ellipse_points([1.0, -1.0], cov, num=50)
-    assert pts.shape == (50, 2)
-    d = pts - [1.0, -1.0]
-    q = np.einsum("ni,ni->n", d, np.linalg.solve(cov, d.T).T)
-    np.testing.assert_allclose(q, 1.0)
-    rng = np.random.default_rng(9)
-    x = rng.multivariate_normal([1.0, -1.0], cov, size=20000)
-    frac = m.inside_ellipse(x, [1.0, -1.0], cov).mean()
-    res = sst.binomtest(int(frac * 20000), 20000, 1 - np.exp(-0.5))
-    assert res.pvalue > 0.001
-    with pytest.raises(ShapeError):
-        m.ellipse_points([0.0, 0.0, 0.0], np.eye(3))
-
-
 @pytest.mark.benchmark
 def test_benchmark_wrong_covariance_factor_batched(benchmark):
     rng = np.random.default_rng(0)

@@ -92,7 +92,7 @@ def test_conjugate_point_and_ellipse():
     W = np.linalg.inv(cov)
     assert p @ W @ p == pytest.approx(1.0)
     assert x @ W @ p == pytest.approx(0.0, abs=1e-12)
-    e = rao.standard_ellipse(cov, center=[1, 2])
+    e = stats.ellipse_points([1, 2], cov, num=181)
     q = e - [1, 2]
     np.testing.assert_allclose(np.einsum("ni,ij,nj->n", q, W, q), 1.0, rtol=1e-12)
 

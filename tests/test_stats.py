@@ -132,3 +132,35 @@ def test_bad_input():
         stats.test_variance_factor([1.0], 0)
     with pytest.raises(ValueError):
         stats.test_mean(x, np.zeros(3), np.eye(3), alpha=1.5)
+
+
+def test_ellipse_points_and_coverage():
+    cov = np.array([[4.0, 1.0], [1.0, 0.5]])
+    pts = stats.ellipse_points([1.0, -1.0], cov, num=50)
+    assert pts.shape == (50, 2)
+    d = pts - [1.0, -1.0]
+    q = np.einsum("ni,ni->n", d, np.linalg.solve(cov, d.T).T)
+    np.testing.assert_allclose(q, 1.0)
+    rng = np.random.default_rng(9)
+    x = rng.multivariate_normal([1.0, -1.0], cov, size=20000)
+    frac = stats.inside_ellipse(x, [1.0, -1.0], cov).mean()
+    res = st.binomtest(int(frac * 20000), 20000, 1 - np.exp(-0.5))
+    assert res.pvalue > 0.001
+    with pytest.raises(ShapeError):
+        stats.ellipse_points([0.0, 0.0, 0.0], np.eye(3))
+
+
+def test_sample_gaussian_batched_and_semidefinite():
+    rng = np.random.default_rng(21)
+    covs = np.stack([COV, 2 * COV])
+    x = stats.sample_gaussian(covs, 20_000, rng)
+    assert x.shape == (20_000, 2, U)
+    assert stats.test_covariance(x[:, 0], COV, mean=np.zeros(U)).accepted
+    assert stats.test_covariance(x[:, 1], 2 * COV, mean=np.zeros(U)).accepted
+    singular = np.outer([1.0, 2.0], [1.0, 2.0])  # rank one: all draws on the line (1, 2) t
+    y = stats.sample_gaussian(singular, 100, rng)
+    assert np.allclose(y[:, 1], 2 * y[:, 0])
+    with pytest.raises(TypeError):
+        stats.sample_gaussian(COV, 10, 0)
+    with pytest.raises(CovarianceError):
+        stats.sample_gaussian(-COV, 10, rng)

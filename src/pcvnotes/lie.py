@@ -30,6 +30,7 @@ __all__ = [
     "motion_matrix",
     "motion_inverse",
     "check_rotation",
+    "procrustes_rotation",
 ]
 
 # Below this angle the coefficient functions use their Taylor series; the first omitted term
@@ -278,3 +279,29 @@ def se3_adjoint(M):
     A[..., 3:, 3:] = R
     A[..., 3:, :3] = skew(T) @ R
     return A
+
+
+def procrustes_rotation(H, proper=True):
+    """Rotation ``R`` maximizing ``tr(R H)`` for cross-covariances ``H = sum_k x_k y_k^T``.
+
+    With ``H = U Gamma V^T``: ``R = V D U^T``, ``D = diag(1, 1, det(V U^T))`` (Arun et al. 1987,
+    with the correction of Umeyama 1991), so that ``R`` is proper even for planar or reflected
+    configurations; ``proper=False`` returns the orthogonal ``V U^T``, possibly a reflection. It
+    minimizes ``sum_k ||y_k - R x_k||^2`` for centred point pairs and is the SVD step of absolute
+    orientation (Davis et al. (21)-(23)) and of rotations from plane normals (note 8, (8.24)).
+
+    Parameters
+    ----------
+    H : array_like, shape (..., 3, 3)
+
+    Returns
+    -------
+    ndarray, shape (..., 3, 3)
+    """
+    H = check_matrices(H, (3, 3), "H")
+    U, _, Vt = np.linalg.svd(H)
+    V = np.swapaxes(Vt, -1, -2)
+    if proper:
+        d = np.where(np.linalg.det(U) * np.linalg.det(V) < 0, -1.0, 1.0)
+        V = V * np.stack([np.ones_like(d), np.ones_like(d), d], -1)[..., None, :]
+    return V @ np.swapaxes(U, -1, -2)

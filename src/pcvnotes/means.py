@@ -44,8 +44,6 @@ __all__ = [
     "gamma_weight_factor_expected",
     "arithmetic_centroid",
     "weighted_centroid",
-    "ellipse_points",
-    "inside_ellipse",
 ]
 
 
@@ -619,40 +617,3 @@ def weighted_centroid(x, cov):
     C = _sym(np.linalg.inv(Ws))
     rhs = np.einsum("...kij,...kj->...i", W, x)
     return np.einsum("...ij,...j->...i", C, rhs), C
-
-
-def ellipse_points(mean, cov, k=1.0, num=200):
-    """Points on the standard ellipse ``(x - mean)^T cov^-1 (x - mean) = k^2`` of 2D covariances.
-
-    Used to draw the standard ellipses of Fig. 4.1 (``k = 1``).
-
-    Parameters
-    ----------
-    mean : array_like, shape (..., 2)
-    cov : array_like, shape (..., 2, 2), positive definite
-    k : float
-        Scale (1 gives the standard ellipse).
-    num : int
-        Number of points along the closed curve (first and last coincide).
-
-    Returns
-    -------
-    ndarray, shape (..., num, 2)
-    """
-    mean = check_vectors(mean, 2, "mean")
-    cov = check_covariance(cov, dim=2, name="cov")
-    t = np.linspace(0.0, 2.0 * np.pi, num)
-    circle = np.stack([np.cos(t), np.sin(t)], axis=-1)              # (num, 2)
-    L = np.linalg.cholesky(cov)
-    return mean[..., None, :] + k * np.einsum("...ij,nj->...ni", L, circle)
-
-
-def inside_ellipse(x, mean, cov, k=1.0):
-    """True where ``(x - mean)^T cov^-1 (x - mean) <= k^2`` (coverage of a standard ellipse).
-
-    ``x`` (..., d) broadcasts against ``mean`` (..., d) and ``cov`` (..., d, d).
-    """
-    cov = check_covariance(cov, name="cov")
-    d = check_vectors(x, cov.shape[-1], "x") - check_vectors(mean, cov.shape[-1], "mean")
-    q = np.einsum("...i,...i->...", d, np.linalg.solve(cov, d[..., None])[..., 0])
-    return q <= k**2

@@ -42,6 +42,7 @@ from .lie import (
     so3_exp,
     so3_log,
 )
+from .stats import sample_gaussian
 from .validation import check_covariance, check_matrices, check_vectors
 
 __all__ = [
@@ -347,16 +348,6 @@ def propagate_pair(J1, J2, cov1, cov2, cross_cov=None):
 # --------------------------------------------------------------------------------------------
 
 
-def _sample_normal(cov, n, rng):
-    """n draws (n, ..., d) of N(0, cov) for a batch of covariances (..., d, d)."""
-    if not isinstance(rng, np.random.Generator):
-        raise TypeError("rng must be a numpy.random.Generator")
-    w, V = np.linalg.eigh(cov)  # works for semidefinite covariances too
-    L = V * np.sqrt(np.clip(w, 0, None))[..., None, :]
-    z = rng.standard_normal((int(n),) + cov.shape[:-1])
-    return (L @ z[..., None])[..., 0]
-
-
 @dataclass(frozen=True)
 class UncertainRotation:
     """Uncertain rotation ``R_ = R(r) R`` with ``D(r) = cov`` (5.20)/(5.21).
@@ -404,7 +395,7 @@ class UncertainRotation:
 
     def sample(self, n, rng):
         """``n`` draws ``R(r_k) R`` with ``r_k ~ N(0, cov)``; shape (n, ..., 3, 3)."""
-        return perturb_rotation(self.R, _sample_normal(self.cov, n, rng))
+        return perturb_rotation(self.R, sample_gaussian(self.cov, n, rng))
 
     @property
     def std(self):
@@ -488,11 +479,11 @@ class UncertainMotion:
 
     def sample(self, n, rng):
         """``n`` motions drawn from this distribution (twist normal), shape (n, ..., 4, 4)."""
-        return perturb_motion(self.M, _sample_normal(self.cov, n, rng), self.representation)
+        return perturb_motion(self.M, sample_gaussian(self.cov, n, rng), self.representation)
 
     def sample_twists(self, n, rng):
         """``n`` twists ``x_k ~ N(0, cov)``, shape (n, ..., 6), and the motions they give."""
-        x = _sample_normal(self.cov, n, rng)
+        x = sample_gaussian(self.cov, n, rng)
         return x, perturb_motion(self.M, x, self.representation)
 
 

@@ -29,7 +29,7 @@ from .errors import (
     ShapeError,
 )
 from .ghm import gauss_helmert
-from .lie import skew, so3_exp
+from .lie import procrustes_rotation, skew, so3_exp
 from .validation import check_covariance, check_finite, check_matrices, check_vectors
 
 __all__ = [
@@ -703,18 +703,6 @@ def similarity_from_planes_one_step(A, Ap):
     return _split_similarity(H)
 
 
-def _kabsch(Hm, proper=True):
-    U, _, Vt = np.linalg.svd(Hm)
-    R = np.swapaxes(Vt, -1, -2) @ np.swapaxes(U, -1, -2)
-    if proper:
-        d = np.sign(np.linalg.det(R))
-        D = np.ones(R.shape[:-1])
-        D[..., -1] = d
-        V = np.swapaxes(Vt, -1, -2) * D[..., None, :]
-        R = V @ np.swapaxes(U, -1, -2)
-    return R
-
-
 def rotation_from_normals(N, Np, weights=None, proper=True):
     """Rotation from corresponding normals with consistent signs, ``N'_i ~ R N_i`` (8.20)-(8.24).
 
@@ -726,7 +714,7 @@ def rotation_from_normals(N, Np, weights=None, proper=True):
     Np = check_vectors(Np, 3, "Np")
     p = np.ones(N.shape[:-1]) if weights is None else np.broadcast_to(weights, N.shape[:-1])
     Hm = np.einsum("...n,...ni,...nj->...ij", p, N, Np)
-    return _kabsch(Hm, proper)
+    return procrustes_rotation(Hm, proper)
 
 
 def rotation_from_normals_sign_free(N, Np, weights=None):

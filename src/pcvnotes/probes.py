@@ -43,7 +43,8 @@ from .errors import (
     PcvNotesError,
     ShapeError,
 )
-from .lie import skew, so3_exp, so3_log, vee
+from .lie import procrustes_rotation, skew, so3_exp, so3_log, vee
+from .stats import sample_gaussian
 from .validation import check_finite, check_vectors
 
 __all__ = [
@@ -164,9 +165,7 @@ def svd_rotation(H):
     ``R`` maximizes ``tr(R H)``, i.e. minimizes ``sum ||y~ - R x~||^2``, over proper rotations.
     The sign flip sits on the smallest singular value (numpy orders them decreasingly).
     """
-    H = check_vectors(H, 3, "H")
-    U, _, V, dvec = _svd_parts(H)
-    return (V * dvec[..., None, :]) @ np.swapaxes(U, -1, -2)
+    return procrustes_rotation(check_vectors(H, 3, "H"))
 
 
 def _horn_rotation(H):
@@ -617,14 +616,6 @@ def _check_layout(markers):
     return x
 
 
-def _sample(cov, n, rng):
-    """Zero-mean Gaussian samples (n, K, 3) with per-marker covariances cov (K, 3, 3)."""
-    lam, Q = np.linalg.eigh(cov)
-    L = Q * np.sqrt(np.clip(lam, 0, None))[..., None, :]
-    z = rng.standard_normal((n,) + cov.shape[:-1])
-    return np.einsum("kij,nkj->nki", L, z)
-
-
 def predict_pose_error(markers, sigma_probe, sigma_tracker, R=None, T=None,
                        method="first_order", rng=None, n_samples=1000, estimator="svd",
                        target=None, weights=None):
@@ -681,8 +672,8 @@ def predict_pose_error(markers, sigma_probe, sigma_tracker, R=None, T=None,
         if int(n_samples) < 2:
             raise InsufficientDataError("n_samples must be >= 2")
         n = int(n_samples)
-        dx = _sample(cov_x, n, rng)
-        dy = _sample(cov_y, n, rng)
+        dx = sample_gaussian(cov_x, n, rng)
+        dy = sample_gaussian(cov_y, n, rng)
         if method == "first_order":
             if weights is not None:
                 raise ValueError("the paper's first-order method is unweighted")

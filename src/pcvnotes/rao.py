@@ -38,7 +38,6 @@ __all__ = [
     "rao_parameter_covariance",
     "equicorrelated_mean_variance",
     "conjugate_point",
-    "standard_ellipse",
     "weight_change_first_order",
     "selected_inverse",
     "ldl_factor",
@@ -173,15 +172,6 @@ def conjugate_point(cov, x):
     u = (cov @ xp[..., None])[..., 0]
     w = np.einsum("...i,...i->...", u, np.linalg.solve(cov, u[..., None])[..., 0])
     return u / np.sqrt(w)[..., None]
-
-
-def standard_ellipse(cov, center=None, num=181):
-    """Points ``(num, 2)`` of the standard ellipse ``(p - c)^T Sigma^-1 (p - c) = 1``."""
-    cov = check_covariance(cov, 2, "cov")
-    t = np.linspace(0, 2 * np.pi, num)
-    circle = np.stack([np.cos(t), np.sin(t)], -1)
-    pts = circle @ np.linalg.cholesky(cov).T
-    return pts if center is None else pts + np.asarray(center, dtype=float)
 
 
 def weight_change_first_order(X, W, dW, l):

@@ -25,6 +25,9 @@ __all__ = [
     "test_variance_factor",
     "test_distribution",
     "check_sample",
+    "sample_gaussian",
+    "ellipse_points",
+    "inside_ellipse",
 ]
 
 
@@ -216,3 +219,44 @@ def check_sample(samples, mean, cov, alpha=0.001):
     return test_mean(samples, mean, cov, alpha), test_covariance(samples, cov, None, alpha)
 
 
+
+
+def sample_gaussian(cov, n, rng):
+    """``n`` draws of ``N(0, cov)`` for a batch of covariances, shape (n, ..., d).
+
+    ``cov`` (..., d, d) may be semidefinite: the square root is taken from its eigenvalue
+    decomposition (negative rounding noise clipped to zero), so a singular covariance samples
+    its support exactly.
+    """
+    if not isinstance(rng, np.random.Generator):
+        raise TypeError("rng must be a numpy.random.Generator")
+    cov = check_covariance(cov, name="cov", semidefinite=True)
+    w, V = np.linalg.eigh(cov)
+    L = V * np.sqrt(np.clip(w, 0, None))[..., None, :]
+    z = rng.standard_normal((int(n),) + cov.shape[:-1])
+    return (L @ z[..., None])[..., 0]
+
+
+def ellipse_points(mean, cov, k=1.0, num=200):
+    """Points on the ellipse ``(x - mean)^T cov^-1 (x - mean) = k^2`` of 2D covariances.
+
+    ``k = 1`` gives the standard ellipse. ``mean`` (..., 2), ``cov`` (..., 2, 2) positive
+    definite; returns (..., num, 2), a closed curve (first and last point coincide).
+    """
+    mean = check_vectors(mean, 2, "mean")
+    cov = check_covariance(cov, dim=2, name="cov")
+    t = np.linspace(0.0, 2.0 * np.pi, num)
+    circle = np.stack([np.cos(t), np.sin(t)], axis=-1)
+    L = np.linalg.cholesky(cov)
+    return mean[..., None, :] + k * np.einsum("...ij,nj->...ni", L, circle)
+
+
+def inside_ellipse(x, mean, cov, k=1.0):
+    """True where ``(x - mean)^T cov^-1 (x - mean) <= k^2``: coverage of a confidence ellipse.
+
+    ``x`` (..., d) broadcasts against ``mean`` (..., d) and ``cov`` (..., d, d).
+    """
+    cov = check_covariance(cov, name="cov")
+    d = check_vectors(x, cov.shape[-1], "x") - check_vectors(mean, cov.shape[-1], "mean")
+    q = np.einsum("...i,...i->...", d, np.linalg.solve(cov, d[..., None])[..., 0])
+    return q <= k**2
