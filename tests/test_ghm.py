@@ -142,6 +142,10 @@ def test_gauss_markov_variance_factor_distribution():
                                                             else res.cov_x) / K))
     emp = np.cov(err.T)
     np.testing.assert_allclose(emp, res.cov_x, atol=0.05 * np.max(np.abs(res.cov_x)))
+    # the same claim as a test at alpha = 0.001, with power against 10 % too large stds
+    cov_x = res.cov_x[0] if res.cov_x.ndim == 3 else res.cov_x
+    assert stats.test_covariance(err, cov_x, mean=np.zeros(3), alpha=0.001).accepted
+    assert not stats.test_covariance(err, 1.21 * cov_x, mean=np.zeros(3), alpha=0.001).accepted
 
 
 # ---------------------------------------------------------------- linear GHM
@@ -221,6 +225,9 @@ def test_linear_ghm_cov_y_monte_carlo():
     scale = np.max(np.abs(res.cov_y))
     np.testing.assert_allclose(np.cov(res.y.T), res.cov_y, atol=0.05 * scale)
     np.testing.assert_allclose(np.cov(res.x.T), res.cov_x, atol=0.05 * np.max(res.cov_x))
+    cov_x = res.cov_x[0] if res.cov_x.ndim == 3 else res.cov_x
+    assert stats.test_covariance(res.x, cov_x, mean=x_true, alpha=0.001).accepted
+    assert not stats.test_covariance(res.x, 1.21 * cov_x, mean=x_true, alpha=0.001).accepted
     assert abs(res.sigma0_sq.mean() - 1) < 5 * np.sqrt(2 / 3 / K)
 
 
@@ -422,7 +429,7 @@ def test_ghm_rotation_observations_manifold():
     # at convergence y_i = R exactly, so the Jacobians are -I and I and cov_x = (sum W_i)^-1
     np.testing.assert_allclose(res.cov_x, np.linalg.inv(np.linalg.inv(covs).sum(0)),
                                atol=1e-12 * np.max(covs))
-    # numeric Jacobians through the update functions give the same estimate
+    # a numeric jac_y through the update function gives the same estimate
     res_n = gauss_helmert(g, Lr, covs, np.eye(3), update_x=ux, update_y=uy, residual=resid,
                           jac_x=jx)
     np.testing.assert_allclose(res_n.x, res.x, atol=1e-9)
