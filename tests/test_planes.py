@@ -236,8 +236,12 @@ def test_two_step_is_unbiased_to_first_order_under_noise():
     K = 2000
     noisy = Ap + 1e-4 * rng.standard_normal((K, 8, 4))
     Rr, Tr, lr = pl.similarity_from_planes_two_step(A, noisy)
-    assert np.abs(Tr.mean(0) - T).max() < 5 * 1e-4 / np.sqrt(K) * 20
-    assert abs(lr.mean() - lam) < 1e-4
+    # Hotelling-type mean test of (T, lambda) at alpha = 0.001 against the sample covariance
+    est = np.c_[Tr, lr]
+    assert stats.test_mean(est, np.r_[T, lam], np.cov(est.T), alpha=0.001).accepted
+    # power: a bias of five standard errors of the mean in every component is rejected
+    bias = 5 * est.std(0) / np.sqrt(K)
+    assert not stats.test_mean(est, np.r_[T, lam] + bias, np.cov(est.T), alpha=0.001).accepted
 
 
 # --- mean plane and optimal motion (note 6, Sects. 6.4.3 and 6.5) ------------------------------
