@@ -373,8 +373,8 @@ def gls_mean(y, cov):
     """Best (generalized least squares) mean of correlated observations and its variance.
 
     Gauss-Markov model ``y + v = 1 mu`` with ``D(y) = Sigma`` (3.14), (3.43):
-    ``mu_hat = 1^T Sigma^-1 y / (1^T Sigma^-1 1)``, ``sigma_mu^2 = 1 / (1^T Sigma^-1 1)``,
-    {eq}`means-eq-gls`.
+    ``mu_hat = 1^T Sigma^-1 y / (1^T Sigma^-1 1)``, ``sigma_mu^2 = 1 / (1^T Sigma^-1 1)``;
+    for the bias model {eq}`means-eq-bias-var`, for AR(1) noise {eq}`means-eq-ar1-gls`.
 
     Parameters
     ----------
