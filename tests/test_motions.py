@@ -452,3 +452,25 @@ def test_batched_sampling_shapes():
         np.testing.assert_allclose(mo.motion_deviation(S, M, rep), x, atol=1e-12)
     q = mo.UncertainRotation(M[:, :3, :3], C[:, :3, :3])
     assert q.sample(5, rng).shape == (5, 4, 3, 3)
+
+
+def test_bundle_relative_pose_5_149_and_5_150():
+    """Fig. 5.1 rebuilt (hexagon of radius 0.3 m): (5.148) and (5.149) are reproduced; (5.150)'s
+    -0.4963 only results when the lever-arm term R1^T S(Z2 - Z1) d rho_1 of (5.108) is dropped."""
+    R = np.stack([np.eye(3), np.eye(3)])
+    Z = np.array([[0, 0, 3.0], [0, 0, 2.0]])
+    ang = np.arange(6) * np.pi / 3
+    P = np.stack([0.3 * np.cos(ang), 0.3 * np.sin(ang), 0.15 * (-1.0) ** np.arange(6)], -1)
+    C, _ = mo.ray_pose_covariance(R, Z, P, 1e-4, "zeta")
+    np.testing.assert_allclose(np.sqrt(np.diag(C))[:6].round(4),
+                               [0.0141, 0.0141, 0.0004, 0.0425, 0.0425, 0.0121], atol=1e-12)
+    m1, m2 = (mo.UncertainMotion.from_rt(R[i], Z[i], C[6 * i:6 * i + 6, 6 * i:6 * i + 6], "zeta")
+              for i in range(2))
+    rel = mo.relative(m1, m2, C[:6, 6:])
+    np.testing.assert_allclose(rel.std.round(4), [0.0014, 0.0014, 0.0005, 0.0028, 0.0028, 0.0045],
+                               atol=1e-12)                                            # (5.149)
+    assert round(rel.correlation[0, 4], 4) == -0.9972                     # not (5.150)'s -0.4963
+    J1, J2 = mo.relative_jacobians(m1.M, m2.M, "zeta")
+    J1[3:, :3] = 0
+    cov = mo.propagate_pair(J1, J2, m1.cov, m2.cov, C[:6, 6:])
+    assert round(cov[0, 4] / np.sqrt(cov[0, 0] * cov[4, 4]), 4) == -0.4963
