@@ -864,7 +864,7 @@ def main(argv=None) -> int:
     sp, st = args.sigma_probe, args.sigma_tracker
     # the sampled methods see the same draws, so their differences are the methods' own
     runs = [
-        ("first order (12),(16)", dict(method="first_order")),
+        ("first order, stable (16)", dict(method="first_order")),
         ("Monte Carlo, SVD", dict(method="monte_carlo", estimator="svd")),
         ("Monte Carlo, Horn", dict(method="monte_carlo", estimator="horn")),
         ("closed-form covariance", dict(method="covariance")),
