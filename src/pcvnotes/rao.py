@@ -343,7 +343,14 @@ def selected_inverse(N, return_info=False):
         S = np.empty((m, m))
         S[np.arange(m), np.arange(m)] = zd[J]
         if r.size:
-            vals = z[np.searchsorted(keys, J[c].astype(np.int64) * n + J[r])]
+            q = J[c].astype(np.int64) * n + J[r]
+            pos = np.searchsorted(keys, q)
+            # the filled pattern is closed under the recursion; reading outside it would
+            # silently take a wrong entry, so check membership
+            if np.any(pos >= keys.size) or np.any(keys[np.minimum(pos, keys.size - 1)] != q):
+                raise SingularMatrixError("internal error: Takahashi recursion left the filled "
+                                          "pattern of L")
+            vals = z[pos]
             S[r, c] = vals
             S[c, r] = vals
         zj = -S @ lj
