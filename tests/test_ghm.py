@@ -229,6 +229,17 @@ def test_linear_ghm_cov_y_monte_carlo():
     assert stats.test_covariance(res.x, cov_x, mean=x_true, alpha=0.001).accepted
     assert not stats.test_covariance(res.x, 1.21 * cov_x, mean=x_true, alpha=0.001).accepted
     assert abs(res.sigma0_sq.mean() - 1) < 5 * np.sqrt(2 / 3 / K)
+    # cov_y is singular (the fitted observations satisfy the constraints): test it on its range
+    cov_y = res.cov_y[0] if res.cov_y.ndim == 3 else res.cov_y
+    w, V = np.linalg.eigh(cov_y)
+    rank = int(np.sum(w > 1e-10 * w[-1]))
+    assert rank == 7 - res.redundancy  # N - R: y has the freedom of the U parameters too
+    Q = V[:, -rank:]
+    z = (res.y - y_true) @ Q
+    assert stats.test_covariance(z, Q.T @ cov_y @ Q, mean=np.zeros(rank), alpha=0.001).accepted
+    assert not stats.test_covariance(z, 1.21 * Q.T @ cov_y @ Q, mean=np.zeros(rank),
+                                     alpha=0.001).accepted
+    assert np.allclose((res.y - y_true) @ V[:, :-rank], 0, atol=1e-8)  # nothing off the range
 
 
 def test_linear_ghm_errors():
