@@ -19,7 +19,7 @@ help:
 	@echo "make test     unit tests + every chapter run as a test (nbval)"
 	@echo "make chapter CHAPTER=notes/04_motions/motions.md   run one chapter as a test"
 	@echo "make lint     ruff over src, tests, notes' code"
-	@echo "make student  the book with solutions hidden, into _build/student/html"
+	@echo "make student  the book with solutions hidden, into _build/student/_build/html"
 	@echo "make bench    benchmarks (pytest-benchmark)"
 	@echo "make serve    serve _build/html on http://localhost:8000"
 	@echo "make clean    remove build products (keeps .venv)"
