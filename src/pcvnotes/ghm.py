@@ -185,6 +185,18 @@ def _sigma0(omega, R):
     return np.ones_like(omega) if np.ndim(omega) else 1.0
 
 
+def _check_observations(l, N, b, n_b, cov_ll):
+    """Observations (..., N), constant b (..., n_b) (0 if None), covariance (I if None)."""
+    l = check_finite(l, "l")
+    if l.ndim < 1 or l.shape[-1] != N:
+        raise ShapeError(f"l must have shape (..., {N}) to match the model, got {l.shape}")
+    b = np.zeros(n_b) if b is None else check_finite(b, "b")
+    if b.shape[-1:] != (n_b,):
+        raise ShapeError(f"b must have shape (..., {n_b}), got {b.shape}")
+    cov_ll = np.eye(N) if cov_ll is None else check_covariance(cov_ll, N, "cov_ll")
+    return l, b, cov_ll
+
+
 def weighted_pinv(A, W=None):
     """Weighted pseudo inverse ``A_W^+ = (A^T W A)^{-1} A^T W`` (note 1, (1.60)/(1.64)).
 
@@ -250,15 +262,7 @@ def linear_gauss_helmert(X, Y, b, l, cov_ll=None):
     G, U = X.shape[-2:]
     Y = check_matrices(Y, (None, G), "Y")
     N = Y.shape[-2]
-    l = check_finite(l, "l")
-    if l.ndim < 1 or l.shape[-1] != N:
-        raise ShapeError(f"l must have shape (..., {N}) to match Y {Y.shape}, got {l.shape}")
-    b = np.zeros(G) if b is None else check_finite(b, "b")
-    if b.shape[-1:] != (G,):
-        raise ShapeError(f"b must have shape (..., {G}), got {b.shape}")
-    if cov_ll is None:
-        cov_ll = np.eye(N)
-    cov_ll = check_covariance(cov_ll, N, "cov_ll")
+    l, b, cov_ll = _check_observations(l, N, b, G, cov_ll)
     R = G - U
     if R < 0:
         raise InsufficientDataError(f"redundancy R = G - U = {G} - {U} < 0: not enough constraints")
@@ -318,15 +322,7 @@ def gauss_markov(A, l, cov_ll=None, b=None):
     """
     A = check_matrices(A, (None, None), "A")
     N, U = A.shape[-2:]
-    l = check_finite(l, "l")
-    if l.ndim < 1 or l.shape[-1] != N:
-        raise ShapeError(f"l must have shape (..., {N}) to match A {A.shape}, got {l.shape}")
-    b = np.zeros(N) if b is None else check_finite(b, "b")
-    if b.shape[-1:] != (N,):
-        raise ShapeError(f"b must have shape (..., {N}), got {b.shape}")
-    if cov_ll is None:
-        cov_ll = np.eye(N)
-    cov_ll = check_covariance(cov_ll, N, "cov_ll")
+    l, b, cov_ll = _check_observations(l, N, b, N, cov_ll)
     R = N - U
     if R < 0:
         raise InsufficientDataError(f"redundancy R = N - U = {N} - {U} < 0: too few observations")
@@ -387,9 +383,7 @@ def quasi_gauss_markov(X, Y, b, l, cov_ll=None):
     Y = check_matrices(Y, (None, X.shape[-2]), "Y")
     G, U = X.shape[-2:]
     N = Y.shape[-2]
-    b = np.zeros(G) if b is None else check_finite(b, "b")
-    l = check_finite(l, "l")
-    cov_ll = np.eye(N) if cov_ll is None else check_covariance(cov_ll, N, "cov_ll")
+    l, b, cov_ll = _check_observations(l, N, b, G, cov_ll)
     n = (_mT(Y) @ l[..., None])[..., 0] + b
     cov_nn = _mT(Y) @ cov_ll @ Y
     step1 = gauss_markov(-X, n, cov_nn)
@@ -424,11 +418,7 @@ def pinv_gauss_helmert(X, Y, b, l, cov_ll=None):
     G, U = X.shape[-2:]
     Y = check_matrices(Y, (None, G), "Y")
     N = Y.shape[-2]
-    l = check_finite(l, "l")
-    if l.shape[-1:] != (N,):
-        raise ShapeError(f"l must have shape (..., {N}), got {l.shape}")
-    b = np.zeros(G) if b is None else check_finite(b, "b")
-    cov_ll = np.eye(N) if cov_ll is None else check_covariance(cov_ll, N, "cov_ll")
+    l, b, cov_ll = _check_observations(l, N, b, G, cov_ll)
     R = G - U
     if R < 0:
         raise InsufficientDataError(f"redundancy R = G - U = {G} - {U} < 0: not enough constraints")

@@ -573,6 +573,18 @@ def gamma_weight_factor_expected(c, n):
     return 1.0 / n + (1.0 - 1.0 / n) * lam if n > 1 else np.ones_like(lam)
 
 
+def _check_points(x, cov):
+    """Points (..., K, d) with one covariance (..., K, d, d) each."""
+    x = check_finite(x, "x")
+    if x.ndim < 2:
+        raise ShapeError(f"x must have shape (..., K, d), got {x.shape}")
+    K, d = x.shape[-2:]
+    cov = check_covariance(cov, dim=d, name="cov")
+    if cov.ndim < 3 or cov.shape[-3] != K:
+        raise ShapeError(f"cov must have shape (..., {K}, {d}, {d}), got {cov.shape}")
+    return x, cov
+
+
 def arithmetic_centroid(x, cov):
     """Arithmetic mean of K points and its true covariance, (4.29), (4.31).
 
@@ -589,13 +601,8 @@ def arithmetic_centroid(x, cov):
     centroid : ndarray (..., d)
     cov_centroid : ndarray (..., d, d)
     """
-    x = check_finite(x, "x")
-    if x.ndim < 2:
-        raise ShapeError(f"x must have shape (..., K, d), got {x.shape}")
-    K, d = x.shape[-2:]
-    cov = check_covariance(cov, dim=d, name="cov")
-    if cov.ndim < 3 or cov.shape[-3] != K:
-        raise ShapeError(f"cov must have shape (..., {K}, {d}, {d}), got {cov.shape}")
+    x, cov = _check_points(x, cov)
+    K = x.shape[-2]
     return x.mean(axis=-2), cov.sum(axis=-3) / K**2
 
 
@@ -605,13 +612,7 @@ def weighted_centroid(x, cov):
     ``x_w = (sum_k Sigma_kk^-1)^-1 sum_k Sigma_kk^-1 x_k``, covariance ``(sum_k Sigma_kk^-1)^-1``,
     {eq}`means-eq-centroid`. Same shapes as :func:`arithmetic_centroid`.
     """
-    x = check_finite(x, "x")
-    if x.ndim < 2:
-        raise ShapeError(f"x must have shape (..., K, d), got {x.shape}")
-    K, d = x.shape[-2:]
-    cov = check_covariance(cov, dim=d, name="cov")
-    if cov.ndim < 3 or cov.shape[-3] != K:
-        raise ShapeError(f"cov must have shape (..., {K}, {d}, {d}), got {cov.shape}")
+    x, cov = _check_points(x, cov)
     W = np.linalg.inv(cov)
     Ws = W.sum(axis=-3)
     C = _sym(np.linalg.inv(Ws))

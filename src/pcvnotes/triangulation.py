@@ -262,6 +262,30 @@ def triangulate_directions(Z, d, sigma=1.0, iterations=3):
     return X, triangulation_covariance(X, Z, sigma)
 
 
+def _ml_setup(Z, d, sigma, x0):
+    """Checked inputs of the ML estimators, the start point and the tangent bases J of the rays."""
+    Z = _centers(Z)
+    K = Z.shape[-2]
+    d = unit(check_matrices(d, (K, 3), "d"), "d")
+    sig = _sigmas(sigma, K)
+    X = triangulate_directions(Z, d, sigma, iterations=2)[0] if x0 is None else \
+        check_vectors(x0, 3, "x0")
+    return Z, d, sig, X, tangent_basis(d)                          # J (..., K, 3, 2)
+
+
+def _reduced_residual(X, Z, J):
+    """Reduced (tangent-plane) coordinates J_k^T u_k of the predicted directions, (..., K, 2)."""
+    u, _ = directions_to(X, Z)
+    return np.einsum("...kia,...ki->...ka", J, u)
+
+
+def _reduced_jacobian(X, Z, J):
+    """Their Jacobian w.r.t. the point, J_k^T (I - u_k u_k^T) / s_k, (..., K, 2, 3)."""
+    u, s = directions_to(X, Z)
+    P = np.eye(3) - u[..., :, None] * u[..., None, :]
+    return np.einsum("...kia,...kij->...kaj", J, P) / s[..., None, None]
+
+
 def triangulate_ml(Z, d, sigma=1.0, x0=None, tol=1e-10, maxiter=20):
     """Maximum-likelihood triangulation from directions (Gauss-Newton on the normal equations).
 
@@ -295,21 +319,12 @@ def triangulate_ml(Z, d, sigma=1.0, x0=None, tol=1e-10, maxiter=20):
     ------
     InsufficientDataError, DegenerateGeometryError, ConvergenceError
     """
-    Z = _centers(Z)
-    K = Z.shape[-2]
-    d = unit(check_matrices(d, (K, 3), "d"), "d")
-    sig = _sigmas(sigma, K)
+    Z, d, sig, X, J = _ml_setup(Z, d, sigma, x0)
     w = 1.0 / sig**2
-    X = triangulate_directions(Z, d, sigma, iterations=2)[0] if x0 is None else \
-        check_vectors(x0, 3, "x0")
-    J = tangent_basis(d)                                           # (..., K, 3, 2)
     it, crit = 0, np.inf
     while it < maxiter and not crit < tol:
         it += 1
-        u, s = directions_to(X, Z)
-        r = np.einsum("...kia,...ki->...ka", J, u)
-        P = np.eye(3) - u[..., :, None] * u[..., None, :]
-        A = np.einsum("...kia,...kij->...kaj", J, P) / s[..., None, None]
+        r, A = _reduced_residual(X, Z, J), _reduced_jacobian(X, Z, J)
         N = np.einsum("...k,...kai,...kaj->...ij", w, A, A)
         m = -np.einsum("...k,...kai,...ka->...i", w, A, r)
         N_inv = ghm.solve_spd(N, name="normal matrix of the triangulation")
@@ -322,10 +337,9 @@ def triangulate_ml(Z, d, sigma=1.0, x0=None, tol=1e-10, maxiter=20):
     if not crit < tol:
         raise ConvergenceError(f"ML triangulation did not converge in {maxiter} iterations "
                                f"(largest correction {crit:.3g} sigma)")
-    u, _ = directions_to(X, Z)
-    r = np.einsum("...kia,...ki->...ka", J, u)
+    r = _reduced_residual(X, Z, J)
     omega = np.sum(w * np.sum(r**2, axis=-1), axis=-1)
-    R = 2 * K - 3
+    R = 2 * Z.shape[-2] - 3
     return ghm.GHMResult(x=X, cov_x=triangulation_covariance(X, Z, sigma), sigma0_sq=omega / R,
                          redundancy=R, y=r, v=r, omega=omega, iterations=it)
 
@@ -366,24 +380,16 @@ def triangulate_ml_ghm(Z, d, sigma=1.0, x0=None, tol=1e-8, maxiter=20):
     ------
     InsufficientDataError, DegenerateGeometryError, ConvergenceError
     """
-    Z = _centers(Z)
+    Z, d, sig, X, J = _ml_setup(Z, d, sigma, x0)
     K = Z.shape[-2]
-    d = unit(check_matrices(d, (K, 3), "d"), "d")
-    sig = _sigmas(sigma, K)
-    X = triangulate_directions(Z, d, sigma, iterations=2)[0] if x0 is None else \
-        check_vectors(x0, 3, "x0")
     batch = np.broadcast_shapes(X.shape[:-1], d.shape[:-2], Z.shape[:-2], sig.shape[:-1])
     X = np.broadcast_to(X, batch + (3,)).copy()
-    J = tangent_basis(d)                                           # (..., K, 3, 2)
 
     def g(x, y):
-        u, _ = directions_to(x, Z)
-        return np.einsum("...kia,...ki->...ka", J, u) - y
+        return _reduced_residual(x, Z, J) - y
 
     def jac_x(x, y):
-        u, s = directions_to(x, Z)
-        P = np.eye(3) - u[..., :, None] * u[..., None, :]
-        return np.einsum("...kia,...kij->...kaj", J, P) / s[..., None, None]
+        return _reduced_jacobian(x, Z, J)
 
     def jac_y(x, y):
         return np.broadcast_to(-np.eye(2), y.shape + (2,))
