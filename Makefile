@@ -12,7 +12,7 @@ NB_BUILD := _build/notebooks
 CHAPTERS := $(shell grep -rl --include='*.md' '^jupytext:' notes | sort)
 JOBS ?= 2
 
-.PHONY: help env book test unit notebooks chapter execute lint student serve bench check-render clean
+.PHONY: help env book test unit notebooks chapter execute lint student serve bench mutants check-render clean
 
 help:
 	@echo "make book     build the HTML book into _build/html (warnings are errors)"
@@ -21,6 +21,7 @@ help:
 	@echo "make lint     ruff over src, tests, notes' code"
 	@echo "make student  the book with solutions hidden, into _build/student/_build/html"
 	@echo "make bench    benchmarks (pytest-benchmark)"
+	@echo "make mutants  formula-mutation suite: every mutant must fail its module's unit tests"
 	@echo "make serve    serve _build/html on http://localhost:8000"
 	@echo "make clean    remove build products (keeps .venv)"
 
@@ -78,6 +79,10 @@ lint: $(STAMP)
 
 bench: $(STAMP)
 	$(BIN)/pytest benchmarks tests --benchmark-enable --benchmark-only -p no:cacheprovider
+
+# writes book/generated/mutants.json, the table of the appendix "How strong are the proofs"
+mutants: $(STAMP)
+	$(BIN)/python tests/mutation/run.py --jobs $(JOBS)
 
 check-render: $(STAMP)
 	$(BIN)/python .ci/check_rendered_book.py _build/html

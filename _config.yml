@@ -53,6 +53,8 @@ sphinx:
   local_extensions:
     local_mathjax: book/_ext
     student_edition: book/_ext
+    proof_strength: book/_ext
+    api_reference: book/_ext
   extra_extensions:
     - sphinx_proof
     - sphinx_exercise
@@ -79,3 +81,18 @@ sphinx:
     html_show_copyright: true
     suppress_warnings:
       - "mystnb.unknown_mime_type"
+    # API reference (book/api): numpydoc docstrings through napoleon; no intersphinx (no network
+    # at build time), so types outside the package are listed here as known, not resolved
+    autodoc_member_order: bysource
+    autodoc_typehints: none
+    autosummary_generate: false
+    napoleon_google_docstring: false
+    napoleon_numpy_docstring: true
+    napoleon_use_rtype: false
+    napoleon_preprocess_types: false
+    nitpick_ignore_regex:
+      # parameter types of numpydoc docstrings ("array_like (..., K, 3)", "{'s', 'zeta'}") are
+      # words, not classes; references to the package itself stay checked
+      - ["py:class", "(?!pcvnotes\\.).*"]
+      - ["py:exc", ".*[ <>=(].*"]
+      - ["py:obj", "(?!pcvnotes\\.).*"]

@@ -36,7 +36,26 @@ parts:
     numbered: true
     chapters:
       - file: notes/07_tracking_probes/tracking_probes
+  - caption: Package reference
+    chapters:
+      - file: book/api/index
+        sections:
+          - file: book/api/errors
+          - file: book/api/validation
+          - file: book/api/lie
+          - file: book/api/stats
+          - file: book/api/symbolic
+          - file: book/api/ledger
+          - file: book/api/style
+          - file: book/api/ghm
+          - file: book/api/rao
+          - file: book/api/means
+          - file: book/api/motions
+          - file: book/api/planes
+          - file: book/api/triangulation
+          - file: book/api/probes
   - caption: Back matter
     chapters:
       - file: book/errata
+      - file: book/proof_strength
       - file: book/bibliography

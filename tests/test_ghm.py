@@ -10,6 +10,7 @@ from pcvnotes.errors import (
     ConvergenceError,
     CovarianceError,
     InsufficientDataError,
+    NonFiniteError,
     ShapeError,
     SingularMatrixError,
 )
@@ -116,7 +117,7 @@ def test_gauss_markov_errors():
         gauss_markov(np.eye(3)[:, :2], np.zeros(4))
     with pytest.raises(CovarianceError):
         gauss_markov(np.eye(3)[:, :2], np.zeros(3), -np.eye(3))
-    with pytest.raises(ShapeError):
+    with pytest.raises(NonFiniteError):
         gauss_markov(np.eye(3)[:, :2], np.array([0.0, np.nan, 0.0]))
 
 

@@ -8,7 +8,7 @@ from hypothesis import strategies as st
 from hypothesis.extra.numpy import arrays
 from scipy.linalg import expm, logm
 
-from pcvnotes import NotARotationError, ShapeError, SingularMatrixError, lie
+from pcvnotes import NonFiniteError, NotARotationError, ShapeError, SingularMatrixError, lie
 
 finite = st.floats(-1e3, 1e3, allow_nan=False, allow_infinity=False)
 vec3 = arrays(float, 3, elements=st.floats(-3, 3))
@@ -158,7 +158,7 @@ def test_log_exp_roundtrip_any_angle(angle, direction):
 def test_bad_input_is_rejected():
     with pytest.raises(ShapeError):
         lie.skew([1, 2])
-    with pytest.raises(ShapeError):
+    with pytest.raises(NonFiniteError):
         lie.so3_exp([np.nan, 0, 0])
     with pytest.raises(NotARotationError):
         lie.so3_log(np.diag([1.0, 1.0, -1.0]))

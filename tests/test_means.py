@@ -6,7 +6,13 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from scipy import stats as sst
 
-from pcvnotes import CovarianceError, InsufficientDataError, ShapeError, SingularMatrixError
+from pcvnotes import (
+    CovarianceError,
+    InsufficientDataError,
+    NonFiniteError,
+    ShapeError,
+    SingularMatrixError,
+)
 from pcvnotes import means as m
 from pcvnotes import stats as pst
 
@@ -58,7 +64,7 @@ def test_bias_bad_input():
         m.bias_covariance(0, 1.0, 1.0)
     with pytest.raises(ShapeError):
         m.bias_covariance(2.5, 1.0, 1.0)
-    with pytest.raises(ShapeError):
+    with pytest.raises(NonFiniteError):
         m.bias_covariance(3, np.nan, 1.0)
 
 

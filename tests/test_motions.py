@@ -474,3 +474,24 @@ def test_bundle_relative_pose_5_149_and_5_150():
     J1[3:, :3] = 0
     cov = mo.propagate_pair(J1, J2, m1.cov, m2.cov, C[:6, 6:])
     assert round(cov[0, 4] / np.sqrt(cov[0, 0] * cov[4, 4]), 4) == -0.4963
+
+
+def test_gtsam_conversion_round_trip_and_exact_left_twist():
+    """``from_gtsam`` maps GTSAM's right perturbation to the book's left twist (s = Ad(T) xi)."""
+    gtsam = pytest.importorskip("gtsam")
+    rng = np.random.default_rng(41)
+    T = gtsam.Pose3(gtsam.Rot3.Expmap(rng.normal(size=3)), rng.normal(size=3) * 3)
+    A = rng.normal(size=(6, 6))
+    C = A @ A.T * 1e-4
+    for rep in ("s", "zeta"):
+        um = mo.UncertainMotion.from_gtsam(T, C, rep)
+        pose, back = um.to_gtsam()
+        np.testing.assert_allclose(back, C, rtol=1e-12, atol=1e-18)
+        np.testing.assert_allclose(pose.matrix(), T.matrix(), atol=1e-14)
+    # a GTSAM right perturbation read as the book's left twist, exactly (no sampling needed)
+    xi = rng.normal(size=6) * 1e-2
+    left = lie.se3_log(T.compose(gtsam.Pose3.Expmap(xi)).matrix() @ np.linalg.inv(T.matrix()))
+    np.testing.assert_allclose(left, lie.se3_adjoint(T.matrix()) @ xi, atol=1e-14)
+    R = gtsam.Rot3.Expmap(rng.normal(size=3))
+    ur = mo.UncertainRotation.from_gtsam(R, C[:3, :3])
+    np.testing.assert_allclose(ur.to_gtsam()[1], C[:3, :3], rtol=1e-12, atol=1e-18)

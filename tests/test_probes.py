@@ -10,7 +10,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from pcvnotes import DegenerateGeometryError, InsufficientDataError, ShapeError
-from pcvnotes.errors import CovarianceError
+from pcvnotes.errors import CovarianceError, NonFiniteError
 from pcvnotes.lie import skew, so3_exp
 from pcvnotes.probes import (
     absolute_orientation,
@@ -158,7 +158,7 @@ def test_bad_input():
         absolute_orientation(x[:, :2], x[:, :2])
     with pytest.raises(ShapeError):
         absolute_orientation(x, x, weights=-np.ones(6))
-    with pytest.raises(ShapeError):
+    with pytest.raises(NonFiniteError):
         absolute_orientation(x, x * np.nan)
     with pytest.raises(ValueError, match="method"):
         absolute_orientation(x, x, method="qr")

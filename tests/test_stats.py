@@ -10,7 +10,14 @@ import numpy as np
 import pytest
 from scipy import stats as st
 
-from pcvnotes import CovarianceError, InsufficientDataError, ShapeError, stats
+from pcvnotes import (
+    CovarianceError,
+    InsufficientDataError,
+    InvalidValueError,
+    NonFiniteError,
+    ShapeError,
+    stats,
+)
 
 U = 4
 COV = np.array([[4.0, 1.0, 0.5, 0.0],
@@ -30,6 +37,16 @@ def test_covariance_test_has_its_level(n):
     rng = np.random.default_rng(10 + n)
     reps, alpha = 4000, 0.05
     x = rng.multivariate_normal(np.zeros(U), COV, size=(reps, n))
+    rejected = [not stats.test_covariance(xi, COV, alpha=alpha).accepted for xi in x]
+    assert rejection_rate_is_compatible(rejected, alpha), np.mean(rejected)
+
+
+def test_covariance_test_has_its_level_at_small_n():
+    """N = 12, U = 4: here the degree of freedom taken by the estimated mean matters (nu = N - 1
+    instead of N changes the statistic by 9 %), so the level check sees it."""
+    rng = np.random.default_rng(11)
+    reps, alpha = 20_000, 0.05
+    x = rng.standard_normal((reps, 12, U)) @ np.linalg.cholesky(COV).T
     rejected = [not stats.test_covariance(xi, COV, alpha=alpha).accepted for xi in x]
     assert rejection_rate_is_compatible(rejected, alpha), np.mean(rejected)
 
@@ -126,8 +143,10 @@ def test_bad_input():
         stats.test_mean(x, np.zeros(3), np.array([[1, 2, 0], [0, 1, 0], [0, 0, 1.0]]))
     with pytest.raises(ShapeError):
         stats.test_mean(x, np.zeros(2), np.eye(3))
-    with pytest.raises(ShapeError):
+    with pytest.raises(NonFiniteError):
         stats.test_mean(np.full((10, 3), np.nan), np.zeros(3), np.eye(3))
+    with pytest.raises(InsufficientDataError):
+        stats.test_mean(np.zeros((0, 3)), np.zeros(3), np.eye(3))
     with pytest.raises(InsufficientDataError):
         stats.test_variance_factor([1.0], 0)
     with pytest.raises(ValueError):
@@ -141,6 +160,8 @@ def test_ellipse_points_and_coverage():
     d = pts - [1.0, -1.0]
     q = np.einsum("ni,ni->n", d, np.linalg.solve(cov, d.T).T)
     np.testing.assert_allclose(q, 1.0)
+    d2 = stats.ellipse_points([1.0, -1.0], cov, k=2.0, num=50) - [1.0, -1.0]
+    np.testing.assert_allclose(np.einsum("ni,ni->n", d2, np.linalg.solve(cov, d2.T).T), 4.0)
     rng = np.random.default_rng(9)
     x = rng.multivariate_normal([1.0, -1.0], cov, size=20000)
     frac = stats.inside_ellipse(x, [1.0, -1.0], cov).mean()
@@ -164,3 +185,166 @@ def test_sample_gaussian_batched_and_semidefinite():
         stats.sample_gaussian(COV, 10, 0)
     with pytest.raises(CovarianceError):
         stats.sample_gaussian(-COV, 10, rng)
+
+
+# --- power ----------------------------------------------------------------------------------
+# Each computed power is compared with the rejection rate of the test itself, applied to samples
+# drawn under the alternative (binomial test at 1e-4 on the difference).
+
+
+def _compatible(power, rejected):
+    k, n = int(np.sum(rejected)), len(rejected)
+    return st.binomtest(k, n, min(max(power, 1e-6), 1 - 1e-6)).pvalue > 1e-4
+
+
+def _changed(cov, worst):
+    """The alternative named by a PowerResult.worst of the default families."""
+    c1 = cov.copy()
+    w = worst.split()
+    if w[0] == "variance":
+        i, e = int(w[1]) - 1, float(w[2]) / 100
+        c1[i, i] *= 1 + e
+    else:
+        i, j = (int(q) - 1 for q in w[1].split(","))
+        e = float(w[2]) * np.sqrt(cov[i, i] * cov[j, j])
+        c1[i, j] += e
+        c1[j, i] += e
+    return c1
+
+
+@pytest.mark.parametrize("mean_known", [False, True])
+def test_power_of_covariance_test_matches_its_rejection_rate(mean_known):
+    n, reps = 1500, 600
+    report = stats.power_covariance(COV, n, mean_known=mean_known)
+    rng = np.random.default_rng(30 + mean_known)
+    for r in report:
+        L = np.linalg.cholesky(_changed(COV, r.worst))
+        x = rng.standard_normal((reps, n, U)) @ L.T
+        mean = np.zeros(U) if mean_known else None
+        rejected = [not stats.test_covariance(xi, COV, mean=mean).accepted for xi in x]
+        assert _compatible(r.power, rejected), (r, np.mean(rejected))
+
+
+def test_power_of_covariance_test_exact_in_one_dimension():
+    """U = 1, mean known: the statistic n (s - 1 - ln s) with n s ~ lam chi2_n; the rejection
+    region s < a or s > b is found by root finding and its probability is exact."""
+    from scipy.optimize import brentq
+    n, alpha, lam = 3000, 0.001, 1.1
+    crit = st.chi2.ppf(1 - alpha, 1) / (1 - (2 + 1 - 1) / (6 * n))
+
+    def f(s):
+        return n * (s - 1 - np.log(s)) - crit
+
+    a, b = brentq(f, 1e-3, 1.0), brentq(f, 1.0, 10.0)
+    exact = st.chi2.cdf(n * a / lam, n) + st.chi2.sf(n * b / lam, n)
+    worst = stats.power_covariance([[1.0]], n, alpha, mean_known=True).min
+    # the default family reports the worse of +-10 %; the +10 % alternative on its own:
+    plus = stats.power_covariance([[1.0]], n, alpha, mean_known=True, variance_error=None,
+                                  alternatives={"+10 %": [[lam]]}).min
+    assert abs(plus - exact) < 4 * np.sqrt(exact * (1 - exact) / 4000)
+    assert worst <= plus
+
+
+def test_power_of_mean_test_exact():
+    """U = 1: the statistic is (Z + sqrt(n) b)^2, so the power is a normal probability."""
+    n, b, alpha = 2500, 0.1, 0.001
+    z = st.norm.isf(alpha / 2)
+    exact = st.norm.sf(z - np.sqrt(n) * b) + st.norm.cdf(-z - np.sqrt(n) * b)
+    r = stats.power_mean([[4.0]], n, alpha, bias=b)
+    assert np.isclose(r.power, exact, rtol=1e-10)
+    # correlated case: the rejection rate of the test under the reported worst bias
+    rep = stats.power_mean(COV, 1500)
+    i = int(rep.worst.split()[-1]) - 1
+    shift = np.zeros(U)
+    shift[i] = 0.1 * np.sqrt(COV[i, i])
+    rng = np.random.default_rng(33)
+    x = rng.standard_normal((2000, 1500, U)) @ np.linalg.cholesky(COV).T + shift
+    rejected = [not stats.test_mean(xi, np.zeros(U), COV).accepted for xi in x]
+    assert _compatible(rep.power, rejected), (rep, np.mean(rejected))
+    # the worst component is the one with the smallest cov_ii (cov^-1)_ii
+    assert i == int(np.argmin(np.diag(COV) * np.diag(np.linalg.inv(COV))))
+
+
+@pytest.mark.parametrize("ref_dof", [None, 60])
+def test_power_of_variance_factor_test_matches_its_rejection_rate(ref_dof):
+    red, k, alpha = 12, 150, 0.001
+    r = stats.power_variance_factor(red, k, alpha, 0.1, ref_dof)
+    f = float(r.worst.split()[-1])
+    rng = np.random.default_rng(34)
+    s = f * rng.chisquare(red, size=(4000, k)) / red
+    ref = (np.ones(4000) if ref_dof is None
+           else rng.chisquare(ref_dof, size=4000) / ref_dof)
+    rejected = [not stats.test_variance_factor(si, red, alpha, ri, ref_dof).accepted
+                for si, ri in zip(s, ref)]
+    assert _compatible(r.power, rejected), (r, np.mean(rejected))
+
+
+def test_power_of_entrywise_test_matches_its_rejection_rate():
+    n, reps = 4000, 600
+    report = stats.power_covariance_entries(COV, n)
+    rng = np.random.default_rng(35)
+    for r in report:
+        if r.worst.startswith("any variance"):
+            # the exact power is the same for every variance; test it on the last one
+            c1 = COV.copy()
+            c1[U - 1, U - 1] *= 1.1 if "+" in r.worst else 0.9
+        else:
+            c1 = _changed(COV, r.worst)
+        x = rng.standard_normal((reps, n, U)) @ np.linalg.cholesky(c1).T
+        rejected = [not stats.test_covariance_entries(xi, COV).accepted for xi in x]
+        assert _compatible(r.power, rejected), (r, np.mean(rejected))
+
+
+def test_entrywise_test_has_its_level():
+    rng = np.random.default_rng(36)
+    x = rng.standard_normal((4000, 300, U)) @ np.linalg.cholesky(COV).T
+    rejected = [not stats.test_covariance_entries(xi, COV, alpha=0.05).accepted for xi in x]
+    # Bonferroni: the level is at most alpha (and, with weakly dependent entries, close to it)
+    k = int(np.sum(rejected))
+    assert st.binomtest(k, 4000, 0.05, alternative="greater").pvalue > 1e-4
+    assert k > 0.6 * 0.05 * 4000
+
+
+def test_entrywise_test_is_more_powerful_against_one_variance():
+    """The point of the entrywise test: at U = 6, n = 7000 reaches power 0.9 against one variance
+    10 % off; the likelihood-ratio test needs about twice as many samples."""
+    cov = np.eye(6)
+    lr = stats.power_covariance(cov, 7000, correlation_error=None).min
+    entries = stats.power_covariance_entries(cov, 7000, correlation_error=None).min
+    assert entries >= 0.9 > lr
+
+
+def test_power_dispatches_on_the_test_and_grows_with_n():
+    rng = np.random.default_rng(37)
+    x = rng.standard_normal((3000, U)) @ np.linalg.cholesky(COV).T
+    small = stats.power(stats.test_covariance(x[:1000], COV))
+    large = stats.power(stats.test_covariance(x, COV))
+    assert [r.alternative for r in small] == ["one variance 10 % off", "one correlation off by 0.1"]
+    assert all(a.power < b.power for a, b in zip(small, large))
+    assert stats.power(stats.test_mean(x, np.zeros(U), COV)).min == pytest.approx(
+        stats.power_mean(COV, 3000).power)
+    with pytest.raises(InvalidValueError):
+        stats.power("not a result")
+
+
+def test_detectable_error_is_the_power_threshold():
+    rng = np.random.default_rng(38)
+    x = rng.standard_normal((2000, U)) @ np.linalg.cholesky(COV).T
+    res = stats.test_covariance(x, COV)
+    e = stats.detectable_error(res, "variance_error")
+    at = stats.power(res, variance_error=e, correlation_error=None).min
+    below = stats.power(res, variance_error=e / 1.03, correlation_error=None).min
+    assert at >= 0.9 > below
+    b = stats.detectable_error(stats.test_mean(x, np.zeros(U), COV), "bias")
+    assert stats.power_mean(COV, 2000, bias=b).power >= 0.9
+    assert stats.power_mean(COV, 2000, bias=b / 1.03).power < 0.9
+
+
+def test_power_of_ks_test_matches_its_rejection_rate():
+    dist = st.chi2(5)
+    r = stats.power(stats.test_distribution(dist.rvs(size=800, random_state=1), dist.cdf))
+    f = float(r.results[0].worst.split()[-1])
+    rng = np.random.default_rng(39)
+    x = f * rng.chisquare(5, size=(800, 800))
+    rejected = [not stats.test_distribution(xi, dist.cdf).accepted for xi in x]
+    assert _compatible(r.min, rejected), (r, np.mean(rejected))

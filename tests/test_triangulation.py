@@ -8,6 +8,7 @@ from hypothesis import strategies as st
 from pcvnotes import (
     DegenerateGeometryError,
     InsufficientDataError,
+    NonFiniteError,
     PcvNotesError,
     ShapeError,
 )
@@ -216,7 +217,7 @@ def test_bad_input_raises():
         tr.unit(np.zeros(3))
     with pytest.raises(DegenerateGeometryError):
         tr.directions_to(Z[0], Z)
-    with pytest.raises(ShapeError):
+    with pytest.raises(NonFiniteError):
         tr.triangulate_midpoint(Z, np.full((3, 3), np.nan))
     with pytest.raises(ValueError):
         tr.triangulate_directions(Z, d, sigma=-1.0)

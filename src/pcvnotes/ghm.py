@@ -521,33 +521,33 @@ def gauss_helmert(g, l, cov_ll, x0, *, jac_x=None, jac_y=None, update_x=None, up
     Parameters
     ----------
     g : callable ``g(x, y)``, or a tuple ``(g, jac_x, jac_y)``
-        Constraints. Grouped model: ``y`` has shape (*B, I, d) and ``g`` returns (*B, I, c),
-        group i depending on ``y[..., i, :]`` only. Dense model: ``y`` (*B, N), ``g`` returns
-        (*B, G).  The tuple form accepts the output of
+        Constraints. Grouped model: ``y`` has shape (..., I, d) and ``g`` returns (..., I, c),
+        group i depending on ``y[..., i, :]`` only. Dense model: ``y`` (..., N), ``g`` returns
+        (..., G).  The tuple form accepts the output of
         :func:`pcvnotes.symbolic.lambdify_jacobians` (no batch axes B there).
-    l : ndarray (*B, I, d) (grouped) or (*B, N) (dense)
+    l : ndarray (..., I, d) (grouped) or (..., N) (dense)
         Observations; optional leading batch axes B (e.g. Monte Carlo samples) are solved
         simultaneously, without a Python loop over samples or groups.
     cov_ll : ndarray
-        Covariance of the observation *corrections* (e per group, e = d unless the observations
+        Covariance of the observation corrections (e per group, e = d unless the observations
         are redundantly represented): grouped model (e, e) shared by all groups, (..., I, e, e)
         block-diagonal, or dense (..., I e, I e) (recognized by its size exceeding d; for a dense
         covariance of redundantly represented observations with I e <= d use the dense model);
         dense model (..., N, N).
-    x0 : ndarray (*B, U) or object
+    x0 : ndarray (..., U) or object
         Approximate parameters, in any representation ``update_x`` understands.
     jac_x, jac_y : callable ``f(x, y)``, optional
-        ``X = dg/d(dx)``: (*B, I, c, U) grouped, (*B, G, U) dense; ``Y^T = dg/d(dy)``:
-        (*B, I, c, e) grouped, (*B, G, e_total) dense.  Derivatives are w.r.t. the minimal
+        ``X = dg/d(dx)``: (..., I, c, U) grouped, (..., G, U) dense; ``Y^T = dg/d(dy)``:
+        (..., I, c, e) grouped, (..., G, e_total) dense.  Derivatives are w.r.t. the minimal
         corrections used by ``update_x``/``update_y``.  If omitted, central differences through
         the update functions are used (U resp. e pairs of calls of ``g``; give ``dof_x`` = U if
         ``x`` is redundantly represented).
     update_x : callable ``u_x(x, dx)``, optional
         Parameter update (1.78), e.g. a rotation ``R(dr) R^a`` (1.84); default ``x + dx``.
     update_y : callable ``u_y(y, dy)``, optional
-        Update of the mean observations (1.79) with dy of shape (*B, I, e); default ``y + dy``.
+        Update of the mean observations (1.79) with dy of shape (..., I, e); default ``y + dy``.
     residual : callable ``u_y^{-1}(y, l)``, optional
-        Residuals ``v`` of shape (*B, I, e) (1.90), e.g. ``vee(log(R_y R_l^T))`` for a rotation
+        Residuals ``v`` of shape (..., I, e) (1.90), e.g. ``vee(log(R_y R_l^T))`` for a rotation
         observed as ``R_l = R(r) R_y`` (1.92); default ``y - l``.
     grouped : bool, optional
         Grouped model; default: True if ``l.ndim >= 2``. Pass False for a batched dense model.
@@ -574,9 +574,9 @@ def gauss_helmert(g, l, cov_ll, x0, *, jac_x=None, jac_y=None, update_x=None, up
     Returns
     -------
     GHMResult
-        ``x``, ``cov_x`` (*B, U, U), ``sigma0_sq`` (*B), ``redundancy`` R = G - U, ``y`` fitted
-        observations, ``v`` residuals (*B, I, e), ``omega`` = v^T W v, ``omega_g`` = c_g^T W_gg
-        c_g, ``constraint_residual`` = max |g(x, y)|, ``iterations``, ``converged`` (*B).
+        ``x``, ``cov_x`` (..., U, U), ``sigma0_sq`` (...), ``redundancy`` R = G - U, ``y`` fitted
+        observations, ``v`` residuals (..., I, e), ``omega`` = v^T W v, ``omega_g`` = c_g^T W_gg
+        c_g, ``constraint_residual`` = ``max |g(x, y)|``, ``iterations``, ``converged`` (...).
 
     Raises
     ------
@@ -665,7 +665,7 @@ def gauss_helmert(g, l, cov_ll, x0, *, jac_x=None, jac_y=None, update_x=None, up
         def jy_(x, y):
             if jac_y is None:
                 return None
-            a = np.asarray(jac_y(x, split(y)))                     # (*B, I, c, eg)
+            a = np.asarray(jac_y(x, split(y)))                     # (..., I, c, eg)
             c = a.shape[-2]
             eye = np.eye(I)
             big = np.einsum("...icf,ij->...icjf", a, eye)
@@ -712,7 +712,7 @@ def _finish(out, raise_on_failure):
 
 def _ghm_grouped(g, jac_x, jac_y, ux, uy, res_fn, l, cov, x, y0, tol, maxiter, sigma_x,
                  linearize_at, keep_history, dof_x=None):
-    """Core iteration on grouped arrays: l (*B, I, d), cov broadcastable to (*B, I, e, e)."""
+    """Core iteration on grouped arrays: l (..., I, d), cov broadcastable to (..., I, e, e)."""
     B = l.shape[:-2]
     I = l.shape[-2]
     e = cov.shape[-1]
@@ -756,7 +756,7 @@ def _ghm_grouped(g, jac_x, jac_y, ux, uy, res_fn, l, cov, x, y0, tol, maxiter, s
                 "Sigma_gg = Y^T Sigma_ll Y is singular for some group: the constraints do not "
                 "depend on the observations independently (check jac_y)") from None
         W = np.linalg.inv(S_gg)
-        AtW = _mT(A) @ W                                          # (*B, I, U, c)
+        AtW = _mT(A) @ W                                          # (..., I, U, c)
         Nm = np.sum(AtW @ A, axis=-3)
         m = np.einsum("...iuc,...ic->...u", AtW, cg)
         return cg, W, Nm, m

@@ -13,7 +13,7 @@ textbook formulas lose all precision.
 import numpy as np
 
 from .errors import NotARotationError, SingularMatrixError
-from .validation import check_matrices, check_vectors
+from .validation import check_matrices, check_rotation, check_vectors
 
 __all__ = [
     "skew",
@@ -97,19 +97,6 @@ def so3_exp(r):
     a, b, _ = _coefficients(_angle(r))
     S = skew(r)
     return np.eye(3) + a[..., None, None] * S + b[..., None, None] * (S @ S)
-
-
-def check_rotation(R, name="R", atol=1e-8):
-    """Return ``R`` as a float array (..., 3, 3); raise :class:`NotARotationError` unless
-    ``R^T R = I`` and ``det R = +1`` to within ``atol``."""
-    R = check_matrices(R, (3, 3), name)
-    err = np.abs(np.swapaxes(R, -1, -2) @ R - np.eye(3)).max(axis=(-2, -1))
-    if np.any(err > atol) or np.any(np.linalg.det(R) < 0):
-        raise NotARotationError(
-            f"{name} is not a rotation matrix (max |R^T R - I| = {np.max(err):.2e}, "
-            f"det = {np.min(np.linalg.det(R)):.3f})"
-        )
-    return R
 
 
 def so3_log(R):

@@ -241,7 +241,8 @@ def ar1_covariance(n, a, sigma_e):
     Parameters
     ----------
     n : int
-    a : array_like, |a| < 1
+    a : array_like
+        ``|a| < 1``
     sigma_e : array_like, > 0
         Standard deviation of the innovations (not of the observations:
         ``sigma_y^2 = sigma_e^2 / (1 - a^2)``).

@@ -29,6 +29,7 @@ from .errors import (
     ConvergenceError,
     DegenerateGeometryError,
     InsufficientDataError,
+    MissingDependencyError,
     ShapeError,
 )
 from .lie import (
@@ -43,7 +44,7 @@ from .lie import (
     so3_log,
 )
 from .stats import sample_gaussian
-from .validation import check_covariance, check_matrices, check_vectors
+from .validation import check_covariance, check_matrices, check_motion, check_vectors
 
 __all__ = [
     "REPRESENTATIONS",
@@ -113,6 +114,24 @@ def _zeros33(*arrays):
 
 def _sandwich(J, cov):
     return J @ cov @ _t(J)
+
+
+def _gtsam():
+    """GTSAM, imported only when a conversion is asked for (the package works without it)."""
+    try:
+        import gtsam
+    except ImportError as err:
+        raise MissingDependencyError(
+            "this conversion needs GTSAM: pip install gtsam (pinned in environment.txt)"
+        ) from err
+    return gtsam
+
+
+def _pose_matrix(pose, name="pose"):
+    """A 4x4 motion matrix from a ``gtsam.Pose3`` or an array."""
+    if hasattr(pose, "matrix") and callable(pose.matrix):
+        pose = pose.matrix()
+    return check_motion(pose, name)
 
 
 # --------------------------------------------------------------------------------------------
@@ -397,6 +416,25 @@ class UncertainRotation:
         """``n`` draws ``R(r_k) R`` with ``r_k ~ N(0, cov)``; shape (n, ..., 3, 3)."""
         return perturb_rotation(self.R, sample_gaussian(self.cov, n, rng))
 
+    @classmethod
+    def from_gtsam(cls, rot, cov):
+        """From GTSAM's convention: ``rot`` a ``gtsam.Rot3`` (or a 3x3 matrix) perturbed on the
+        right, ``R_ = R Exp(w)``, ``Cov(w) = cov``.
+
+        Since ``R Exp(w) = Exp(R w) R``, the book's left rotation vector is ``r = R w`` to every
+        order, and ``Sigma_rr = R cov R^T``.
+        """
+        R = check_rotation(rot.matrix() if hasattr(rot, "matrix") else rot, "rot")
+        cov = check_covariance(cov, 3, "cov", semidefinite=True)
+        return cls(R, _sandwich(R, cov))
+
+    def to_gtsam(self):
+        """``(gtsam.Rot3, cov)`` in GTSAM's right-perturbation convention: ``R^T Sigma_rr R``."""
+        gtsam = _gtsam()
+        if self.R.ndim != 2:
+            raise ShapeError(f"to_gtsam converts one rotation, got a batch {self.R.shape[:-2]}")
+        return gtsam.Rot3(self.R), _sandwich(_t(self.R), self.cov)
+
     @property
     def std(self):
         return np.sqrt(np.diagonal(self.cov, axis1=-2, axis2=-1))
@@ -485,6 +523,38 @@ class UncertainMotion:
         """``n`` twists ``x_k ~ N(0, cov)``, shape (n, ..., 6), and the motions they give."""
         x = sample_gaussian(self.cov, n, rng)
         return x, perturb_motion(self.M, x, self.representation)
+
+    @classmethod
+    def from_gtsam(cls, pose, cov, representation="s"):
+        """From GTSAM's convention to the book's.
+
+        GTSAM perturbs a pose on the right, ``T_ = T Exp(xi)``, with the tangent ordered
+        ``xi = (omega, v)`` (rotation first, as here) and ``Exp`` the SE(3) exponential
+        (:func:`pcvnotes.lie.se3_exp`). Since ``T Exp(xi) T^-1 = Exp(Ad(T) xi)``, the book's
+        left twist is ``s = Ad(T) xi`` exactly, so ``Sigma_ss = Ad(T) cov Ad(T)^T``; the
+        ``"zeta"`` covariance follows by (5.69).
+
+        Parameters
+        ----------
+        pose : gtsam.Pose3 or array_like (..., 4, 4)
+        cov : array_like (..., 6, 6)
+            GTSAM's covariance of ``xi`` (e.g. a block of ``gtsam.Marginals``).
+        representation : {"s", "zeta"}
+        """
+        M = _pose_matrix(pose)
+        cov = check_covariance(cov, 6, "cov", semidefinite=True)
+        _rep(representation)
+        return cls._trusted(M, _sandwich(se3_adjoint(M), cov), "s").to(representation)
+
+    def to_gtsam(self):
+        """``(gtsam.Pose3, cov)`` with GTSAM's right-perturbation covariance
+        ``Ad(T)^-1 Sigma_ss Ad(T)^-T`` (the inverse of :meth:`from_gtsam`)."""
+        gtsam = _gtsam()
+        if self.M.ndim != 2:
+            raise ShapeError(f"to_gtsam converts one motion, got a batch {self.M.shape[:-2]}")
+        s = self.to("s")
+        A_inv = se3_adjoint(motion_inverse(self.M))
+        return gtsam.Pose3(self.M), _sandwich(A_inv, s.cov)
 
 
 def _as_pair(m1, m2, cross_cov, representation, check=True):

@@ -471,14 +471,14 @@ def fit_planes_correlated(X, cov, labels=None, A0=None, condition=True, tol=1e-1
 
     Parameters
     ----------
-    X : ndarray (*B, I, 3)
+    X : ndarray (..., I, 3)
         Observed points (optional Monte Carlo batch axes B).
     cov : ndarray (3I, 3I) or (I, 3, 3)
         Joint covariance of all coordinates (ordered point by point), or independent blocks.
     labels : ndarray (I,) of int in 0..K-1, optional
         Plane of each point (default: one plane).
-    A0 : ndarray (*B, K, 4), optional
-        Approximate planes in *unconditioned* coordinates; default: algebraic fit per plane
+    A0 : ndarray (..., K, 4), optional
+        Approximate planes in unconditioned coordinates; default: algebraic fit per plane
         with unit covariance (Sect. 7.3.3).
     condition : bool
         Condition coordinates (7.7)-(7.9) with the mean and spread of all points.
@@ -534,7 +534,7 @@ def fit_planes_correlated(X, cov, labels=None, A0=None, condition=True, tol=1e-1
         A0c /= np.linalg.norm(A0c, axis=-1, keepdims=True)
 
     def planes_of(x):
-        return x.reshape(x.shape[:-1] + (K, 4))[..., labels, :]   # (*B, I, 4)
+        return x.reshape(x.shape[:-1] + (K, 4))[..., labels, :]   # (..., I, 4)
 
     def g(x, y):
         Ai = planes_of(x)
@@ -542,9 +542,9 @@ def fit_planes_correlated(X, cov, labels=None, A0=None, condition=True, tol=1e-1
 
     def jac_x(x, y):
         Ak = x.reshape(x.shape[:-1] + (K, 4))
-        Jk = plane_null_basis(Ak)                                 # (*B, K, 4, 3)
+        Jk = plane_null_basis(Ak)                                 # (..., K, 4, 3)
         yh = np.concatenate([y, np.ones(y.shape[:-1] + (1,))], -1)
-        row = np.einsum("...ia,...iab->...ib", yh, Jk[..., labels, :, :])   # (*B, I, 3)
+        row = np.einsum("...ia,...iab->...ib", yh, Jk[..., labels, :, :])   # (..., I, 3)
         out = np.einsum("...ib,ik->...ikb", row, onehot).reshape(row.shape[:-1] + (3 * K,))
         return out[..., None, :]
 
@@ -585,7 +585,7 @@ def fit_plane_correlated(X, cov, A0=None, condition=True, tol=1e-10, maxiter=30)
     """Optimal plane through points with a full covariance matrix (note 7, Algorithm 2).
 
     Single-plane case of :func:`fit_planes_correlated` (book {eq}`plane-eq-ghm-single`):
-    returns :class:`PlaneFit` with ``A`` (*B, 4), ``cov_A`` (*B, 4, 4) of rank 3,
+    returns :class:`PlaneFit` with ``A`` (..., 4), ``cov_A`` (..., 4, 4) of rank 3,
     ``redundancy`` R = I - 3 (Algorithm 2, line 1; the printed (7.21) divides by I - 4).
     """
     return fit_planes_correlated(X, cov, None, A0, condition, tol, maxiter)
@@ -827,9 +827,9 @@ def mean_plane(X0, Q, var, x0=None, tol=1e-10, maxiter=30):
 
     Parameters
     ----------
-    X0 : ndarray (*B, I, 3); Q : (*B, I, 3, 3); var : (*B, I, 3)
+    X0 : ndarray (..., I, 3); Q : (..., I, 3, 3); var : (..., I, 3)
         The planes; optional leading batch axes B are estimated simultaneously.
-    x0 : ndarray (*B, 4), optional
+    x0 : ndarray (..., 4), optional
         Approximate ``[N; D]``; default from the weighted mean normal and centroid.
 
     Returns
@@ -874,8 +874,8 @@ def mean_plane(X0, Q, var, x0=None, tol=1e-10, maxiter=30):
         return f(x) - y
 
     def jac_x(x, y):
-        Jn = _null3(x[..., :3])                                       # (*B, 3, 2)
-        a = np.einsum("...ij,...jk->...ik", X0, Jn)                   # (*B, I, 2)
+        Jn = _null3(x[..., :3])                                       # (..., 3, 2)
+        a = np.einsum("...ij,...jk->...ik", X0, Jn)                   # (..., I, 2)
         b = np.einsum("...ji,...jk->...ik", Q[..., :, :, 0].swapaxes(-1, -2), Jn)
         c = np.einsum("...ji,...jk->...ik", Q[..., :, :, 1].swapaxes(-1, -2), Jn)
         out = np.zeros(B + (I, 3, 3))
@@ -920,7 +920,7 @@ def _apply_reduced(X0, Q, e):
 
 
 def perturb_centroid_planes(X0, Q, e):
-    """Public form of :func:`_apply_reduced`: returns ``(X0, Q)`` of planes changed by the
+    """Public form of the private ``_apply_reduced``: returns ``(X0, Q)`` of planes changed by the
     reduced parameters ``e`` (..., 3); used to simulate uncertain planes in centroid form."""
     return _apply_reduced(check_vectors(X0, 3, "X0"), check_matrices(Q, (3, 3), "Q"),
                           check_vectors(e, 3, "e"))
@@ -942,15 +942,15 @@ def motion_from_planes(X0, Q, var, X0p, Qp, varp, R0=None, T0=None, tol=1e-7, ma
 
     Parameters
     ----------
-    X0, Q, var : ndarray (*B, I, 3), (*B, I, 3, 3), (*B, I, 3)
+    X0, Q, var : ndarray (..., I, 3), (..., I, 3, 3), (..., I, 3)
         Planes of the first cloud; ``X0p, Qp, varp`` of the second, in the same order.
-    R0, T0 : ndarray (*B, 3, 3), (*B, 3), optional
+    R0, T0 : ndarray (..., 3, 3), (..., 3), optional
         Approximate motion; default: weighted two-step direct solution with the scale ignored.
 
     Returns
     -------
     (R, T, GHMResult)
-        ``result.cov_x`` (*B, 6, 6) is the covariance of ``[dtheta, dT]`` (left perturbation),
+        ``result.cov_x`` (..., 6, 6) is the covariance of ``[dtheta, dT]`` (left perturbation),
         redundancy ``3 I - 6``.
     """
     X0 = check_vectors(X0, 3, "X0")
@@ -1056,11 +1056,11 @@ def mean_plane_algebraic(A, cov_A):
 
     Parameters
     ----------
-    A : ndarray (*B, J, 4); cov_A : ndarray (*B, J, 4, 4)
+    A : ndarray (..., J, 4); cov_A : ndarray (..., J, 4, 4)
 
     Returns
     -------
-    (A_mean (*B, 4), cov (*B, 4, 4))
+    (A_mean (..., 4), cov (..., 4, 4))
     """
     A = check_vectors(A, 4, "A")
     cov_A = check_matrices(cov_A, (4, 4), "cov_A")
@@ -1084,14 +1084,14 @@ def mean_plane_algebraic(A, cov_A):
     Jr = np.zeros(Am.shape[:-1] + (4, 3))
     Jr[..., :3, :2] = _null3(Am[..., :3])
     Jr[..., 3, 2] = 1.0
-    Xr = Xs @ Jr                                                   # (*B, 3J, 3)
+    Xr = Xs @ Jr                                                   # (..., 3J, 3)
     Zj = np.zeros(Am.shape[:-1] + (3, 4))
     Zj[..., :3] = -Am[..., 3, None, None] * np.eye(3)              # D I_3 with D = -A_4
     Zj[..., 3] = Am[..., :3]
-    ZJ = Zj @ Jr                                                   # (*B, 3, 3), same for all j
+    ZJ = Zj @ Jr                                                   # (..., 3, 3), same for all j
     S_yy = np.swapaxes(Jr, -1, -2)[..., None, :, :] @ cov_A @ Jr[..., None, :, :]   # (*B,J,3,3)
     S_zz = ZJ[..., None, :, :] @ S_yy @ np.swapaxes(ZJ, -1, -2)[..., None, :, :]
-    Xr_pinv = np.linalg.pinv(Xr)                                   # (*B, 3, 3J)
-    Pj = Xr_pinv.reshape(Xr_pinv.shape[:-1] + (J, 3))              # (*B, 3, J, 3)
+    Xr_pinv = np.linalg.pinv(Xr)                                   # (..., 3, 3J)
+    Pj = Xr_pinv.reshape(Xr_pinv.shape[:-1] + (J, 3))              # (..., 3, J, 3)
     cov_r = np.einsum("...ajb,...jbc,...djc->...ad", Pj, S_zz, Pj)
     return Am, Jr @ cov_r @ np.swapaxes(Jr, -1, -2)

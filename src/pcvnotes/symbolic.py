@@ -6,7 +6,8 @@ import sympy as sp
 
 from .errors import ShapeError
 
-__all__ = ["is_identity", "assert_identity", "first_order", "lambdify_jacobians"]
+__all__ = ["is_identity", "assert_identity", "assert_identity_at_points", "first_order",
+           "lambdify_jacobians"]
 
 
 def _difference(lhs, rhs):
@@ -47,6 +48,60 @@ def assert_identity(lhs, rhs, msg=""):
     ok = bool(d.is_zero_matrix) if isinstance(d, sp.MatrixBase) else d == 0
     if not ok:
         raise AssertionError(f"{msg + ': ' if msg else ''}identity does not hold; residual {d}")
+
+
+def _random_rational(sym, rng):
+    """A random exact rational admissible for the symbol's assumptions (never 0)."""
+    if sym.is_integer:
+        v = int(rng.integers(2, 40))
+        return sp.Integer(v if sym.is_positive or sym.is_nonnegative else v * rng.choice([-1, 1]))
+    v = sp.Rational(int(rng.integers(1, 997)), int(rng.integers(1, 211)))
+    if sym.is_positive or sym.is_nonnegative:
+        return v
+    return v * int(rng.choice([-1, 1]))
+
+
+def assert_identity_at_points(lhs, rhs, points=6, seed=0, msg=""):
+    """Assert ``lhs == rhs`` by exact evaluation at random rational points.
+
+    Every free symbol is replaced by a random rational number (respecting its positivity and
+    integer assumptions) and the difference is evaluated in exact arithmetic. For rational
+    functions this is the Schwartz-Zippel identity test: a non-identity vanishes at a random
+    point of a large grid with negligible probability, so ``points`` exact evaluations prove
+    the identity beyond reasonable doubt, and they are far cheaper than ``simplify`` on large
+    symbolic matrices. Differences that are not rational at a point (radicals, trigonometric
+    values) are simplified as numbers, still exactly; floating point is never used.
+
+    Raises
+    ------
+    AssertionError
+        With the point and the nonzero residual.
+    """
+    d = _difference(lhs, rhs)
+    syms = sorted(d.free_symbols, key=lambda z: z.name)
+    rng = np.random.default_rng(seed)
+    done, tries = 0, 0
+    while done < points:
+        tries += 1
+        if tries > 20 * points:
+            raise AssertionError(f"{msg + ': ' if msg else ''}no admissible evaluation point "
+                                 "found (every point hit a pole)")
+        point = {z: _random_rational(z, rng) for z in syms}
+        try:
+            val = d.xreplace(point)
+            val = val.applyfunc(sp.cancel) if isinstance(val, sp.MatrixBase) else sp.cancel(val)
+        except ZeroDivisionError:
+            continue
+        entries = list(val) if isinstance(val, sp.MatrixBase) else [val]
+        if any(e.has(sp.zoo, sp.nan, sp.oo) for e in entries):
+            continue
+        for e in entries:
+            if e != 0 and not e.is_Rational:
+                e = sp.simplify(e)
+            if e != 0:
+                raise AssertionError(f"{msg + ': ' if msg else ''}identity does not hold at "
+                                     f"{point}: residual {e}")
+        done += 1
 
 
 def first_order(expr, small_symbols):
