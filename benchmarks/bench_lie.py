@@ -22,3 +22,16 @@ def test_so3_log_batched(benchmark, twists):
     R = lie.so3_exp(twists[:, :3])
     r = benchmark(lie.so3_log, R)
     assert np.allclose(lie.so3_exp(r), R, atol=1e-12)
+
+
+@pytest.mark.compare("lie.so3_exp, 1e4 rotation vectors", "pcvnotes")
+def test_compare_so3_exp(benchmark):
+    r = np.random.default_rng(0).normal(size=(10_000, 3))
+    benchmark(lie.so3_exp, r)
+
+
+@pytest.mark.compare("lie.so3_exp, 1e4 rotation vectors", "scipy Rotation.from_rotvec")
+def test_compare_so3_exp_scipy(benchmark):
+    from scipy.spatial.transform import Rotation
+    r = np.random.default_rng(0).normal(size=(10_000, 3))
+    benchmark(lambda: Rotation.from_rotvec(r).as_matrix())
