@@ -12,14 +12,17 @@ NB_BUILD := _build/notebooks
 CHAPTERS := $(shell grep -rl --include='*.md' '^jupytext:' notes | sort)
 JOBS ?= 2
 
-.PHONY: help env book test unit notebooks chapter execute lint student serve bench mutants check-render clean
+.PHONY: help env book pdf test unit notebooks chapter execute lint student student-pdf serve bench \
+	mutants check-render clean
 
 help:
 	@echo "make book     build the HTML book into _build/html (warnings are errors)"
 	@echo "make test     unit tests + every chapter run as a test (nbval)"
 	@echo "make chapter CHAPTER=notes/04_motions/motions.md   run one chapter as a test"
 	@echo "make lint     ruff over src, tests, notes' code"
+	@echo "make pdf      the PDF edition (XeLaTeX), _build/latex/pcvnotes.pdf (TeX: see README)"
 	@echo "make student  the book with solutions hidden, into _build/student/_build/html"
+	@echo "make student-pdf  the student edition as PDF, _build/student/_build/latex/pcvnotes.pdf"
 	@echo "make bench    benchmarks (pytest-benchmark)"
 	@echo "make mutants  formula-mutation suite: every mutant must fail its module's unit tests"
 	@echo "make serve    serve _build/html on http://localhost:8000"
@@ -35,17 +38,36 @@ $(STAMP): environment.txt pyproject.toml
 
 env: $(STAMP)
 
+# Chapters execute in parallel into the cache first (one BLAS thread per kernel, a kernel per core);
+# the builds then read them from the cache.
+EXECUTE := OMP_NUM_THREADS=1 OPENBLAS_NUM_THREADS=1 $(BIN)/python book/_ext/execute_chapters.py
+STUDENT_CONFIG := _build/student/_config.yml
+
 book: $(STAMP)
+	$(EXECUTE) $(CHAPTERS)
 	$(BIN)/jupyter-book build . -W -n --keep-going
 	@echo "The book is at file://$(CURDIR)/_build/html/index.html (or: make serve)"
 
-student: $(STAMP)
+pdf: $(STAMP)
+	$(EXECUTE) $(CHAPTERS)
+	$(BIN)/jupyter-book build . --builder pdflatex -W -n --keep-going
+	@echo "The PDF edition is $(CURDIR)/_build/latex/pcvnotes.pdf"
+
+$(STUDENT_CONFIG): _config.yml
 	@mkdir -p _build/student
 	sed -e 's/^\(    hide_solutions:\) false/\1 true/' -e 's|: book/_ext$$|: $(CURDIR)/book/_ext|' \
-	  _config.yml > _build/student/_config.yml
-	grep -q 'hide_solutions: true' _build/student/_config.yml
-	$(BIN)/jupyter-book build . --config _build/student/_config.yml --path-output _build/student -W -n --keep-going
+	  -e 's|^\(      - \)book/_latex/|\1$(CURDIR)/book/_latex/|' _config.yml > $@
+	grep -q 'hide_solutions: true' $@
+
+student: $(STAMP) $(STUDENT_CONFIG)
+	$(EXECUTE) $(CHAPTERS)
+	$(BIN)/jupyter-book build . --config $(STUDENT_CONFIG) --path-output _build/student -W -n --keep-going
 	@echo "The student edition is at file://$(CURDIR)/_build/student/_build/html/index.html"
+
+student-pdf: $(STAMP) $(STUDENT_CONFIG)
+	$(EXECUTE) $(CHAPTERS)
+	$(BIN)/jupyter-book build . --config $(STUDENT_CONFIG) --path-output _build/student --builder pdflatex -W -n --keep-going
+	@echo "The student edition's PDF is $(CURDIR)/_build/student/_build/latex/pcvnotes.pdf"
 
 # Chapters as notebooks for nbval; stale ones are removed so a deleted chapter cannot linger.
 notebooks: $(STAMP)

@@ -33,6 +33,13 @@ parse:
 bibtex_bibfiles:
   - book/references.bib
 
+# PDF edition (`make pdf`): XeLaTeX through jupyter-book's LaTeX class, one document
+latex:
+  latex_engine: xelatex
+  use_jupyterbook_latex: true
+  latex_documents:
+    targetname: pcvnotes.tex
+
 html:
   use_repository_button: false
   use_issues_button: false
@@ -55,6 +62,8 @@ sphinx:
     student_edition: book/_ext
     proof_strength: book/_ext
     api_reference: book/_ext
+    latex_fixes: book/_ext
+    notebook_downloads: book/_ext
   extra_extensions:
     - sphinx_proof
     - sphinx_exercise
@@ -81,6 +90,20 @@ sphinx:
     html_show_copyright: true
     suppress_warnings:
       - "mystnb.unknown_mime_type"
+    # PDF: no index (the API reference is the index); a stand-in for bbm.sty (book/_latex)
+    latex_use_xindy: false
+    latex_domain_indices: false
+    latex_additional_files:
+      - book/_latex/bbm.sty
+    latex_elements:
+      printindex: ""
+      papersize: a4paper
+      # FreeFont for text (Sphinx's default for XeLaTeX); DejaVu Sans Mono for code and outputs,
+      # which print characters such as the superscript T that FreeMono lacks
+      fontpkg: |
+        \setmainfont{FreeSerif}[Extension=.otf, UprightFont=*, ItalicFont=*Italic, BoldFont=*Bold, BoldItalicFont=*BoldItalic]
+        \setsansfont{FreeSans}[Extension=.otf, UprightFont=*, ItalicFont=*Oblique, BoldFont=*Bold, BoldItalicFont=*BoldOblique]
+        \setmonofont{DejaVu Sans Mono}[Scale=MatchLowercase]
     # API reference (book/api): numpydoc docstrings through napoleon; no intersphinx (no network
     # at build time), so types outside the package are listed here as known, not resolved
     autodoc_member_order: bysource

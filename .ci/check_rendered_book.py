@@ -1,14 +1,17 @@
 """Open every page of the built book in headless Chromium with no network and check it.
 
 For each HTML page: every math element was typeset by MathJax (no ``mjx-merror``), every image
-loaded, and no resource failed to load. Requests that leave ``file://`` are blocked and counted
-as failures, so a page that needs the network fails the check even on a machine that has one
-(``.ci/run`` also runs this in a network namespace without interfaces).
+loaded, no resource failed to load, no figure or table caption shows a raw cross-reference label
+(such as "(probe-eq-omega)" or "{eq}`...`"), and every chapter page (a notebook under notes/)
+links its downloadable ``.ipynb``, which exists in the site. Requests that leave ``file://`` are
+blocked and counted as failures, so a page that needs the network fails the check even on a
+machine that has one (``.ci/run`` also runs this in a network namespace without interfaces).
 
 Usage: python .ci/check_rendered_book.py _build/html [--chromium /usr/bin/chromium]
 """
 
 import argparse
+import re
 import shutil
 import sys
 from pathlib import Path
@@ -37,8 +40,16 @@ INSPECT = """() => {
   const imgs = [...document.querySelectorAll('img')];
   const broken = imgs.filter(i => !(i.complete && i.naturalWidth > 0)).map(i => i.src);
   const figures = document.querySelectorAll('.cell_output img, figure img').length;
-  return {maths: maths.length, untypeset, errors, imgs: imgs.length, broken, figures};
+  const captions = [...document.querySelectorAll('figcaption, caption, .caption-text')]
+    .map(c => c.textContent);
+  const ipynb = [...document.querySelectorAll('a[href$=".ipynb"]')].map(a => a.href);
+  return {maths: maths.length, untypeset, errors, imgs: imgs.length, broken, figures, captions,
+          ipynb};
 }"""
+
+# a label as the book writes them (chapter prefix, kind, name) or an unrendered MyST role
+RAW_LABEL = re.compile(r"\b[a-z0-9]+-(?:eq|fig|tab|ex|sec|thm|alg)-[a-z0-9-]+\b|\{(?:eq|ref|numref|"
+                       r"doc|py:\w+)\}|`")
 
 
 def check(site, chromium):
@@ -75,6 +86,14 @@ def check(site, chromium):
                 problems.append(f"{name}: {info['untypeset']} of {info['maths']} math elements not "
                                 f"typeset, {info['errors']} MathJax errors")
             problems += [f"{name}: image did not load: {src}" for src in info["broken"]]
+            problems += [f"{name}: a caption shows a raw label: {c.strip()[:120]!r}"
+                         for c in info["captions"] if RAW_LABEL.search(c)]
+            if name.parts[0] == "notes":
+                if not info["ipynb"]:
+                    problems.append(f"{name}: the chapter page links no .ipynb")
+                for href in info["ipynb"]:
+                    if href.startswith("file:") and not Path(href[7:]).is_file():
+                        problems.append(f"{name}: its .ipynb link points nowhere: {href}")
             problems += [f"{name}: {f}" for f in dict.fromkeys(failed)]
             totals["maths"] += info["maths"]
             totals["figures"] += info["figures"]
