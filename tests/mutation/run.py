@@ -75,10 +75,12 @@ def locate(m):
     return text, offset, text.count("\n", 0, offset) + 1
 
 
-def run_tests(src_dir, tests, junit):
+def run_tests(src_dir, tests, junit, workers=None):
     env = dict(os.environ, PYTHONPATH=str(src_dir), PYTHONDONTWRITEBYTECODE="1")
     cmd = [sys.executable, "-m", "pytest", "-x", "-q", "-p", "no:cacheprovider",
            "-p", "no:randomly", "--benchmark-disable", f"--junitxml={junit}", *tests]
+    if workers:
+        cmd[3:3] = ["-n", str(workers)]
     start = time.monotonic()
     try:
         proc = subprocess.run(cmd, cwd=ROOT, env=env, capture_output=True, text=True,
@@ -157,7 +159,8 @@ def main():
     # the unmutated tests must pass, or every mutant would look killed
     with tempfile.TemporaryDirectory() as scratch:
         tests = sorted({t for m in selected for t in m["tests"]})
-        outcome, killer, log, _ = run_tests(ROOT / "src", tests, Path(scratch) / "junit.xml")
+        outcome, killer, log, _ = run_tests(ROOT / "src", tests, Path(scratch) / "junit.xml",
+                                            workers=args.jobs)
         if outcome != "passed":
             print(log)
             sys.exit(f"the unmutated unit tests do not pass ({killer}); fix them first")
