@@ -25,13 +25,31 @@ import scipy.sparse as sps
 import scipy.sparse.linalg as spla
 
 from .errors import (
+    ArgumentTypeError,
     CovarianceError,
     DegenerateGeometryError,
     InsufficientDataError,
+    InvalidValueError,
+    NonFiniteError,
     ShapeError,
     SingularMatrixError,
 )
-from .validation import check_covariance, check_finite, check_matrices, check_vectors
+from .validation import (
+    MAX_CONDITION,
+    check_covariance,
+    check_finite,
+    check_matrices,
+    check_option,
+    check_vectors,
+)
+
+try:
+    from numba import njit
+except ImportError:  # pragma: no cover - numba is in environment.txt; without it, plain Python
+    def njit(*args, **kwargs):
+        if args and callable(args[0]):
+            return args[0]
+        return lambda f: f
 
 __all__ = [
     "rao_covariance",
@@ -197,118 +215,699 @@ def weight_change_first_order(X, W, dW, l):
 # --------------------------------------------------------------------------------------------
 
 
-def _check_sparse_spd(N):
+# numba kernels of the supernodal factorization and selected inverse (cached on disk)
+
+_FM = {"reassoc", "contract", "nsz"}  # vectorized sums; NaN and inf keep their meaning
+
+
+@njit(cache=True)
+def _etree(indptr, indices, perm, iperm):
+    """Elimination tree of P A P^T (Liu's algorithm with path compression).
+
+    ``perm[k]`` is the original index of new index k, ``iperm`` its inverse."""
+    n = perm.size
+    parent = np.full(n, -1, np.int64)
+    ancestor = np.full(n, -1, np.int64)
+    for k in range(n):
+        j = perm[k]
+        for p in range(indptr[j], indptr[j + 1]):
+            i = iperm[indices[p]]
+            while i != -1 and i < k:
+                nxt = ancestor[i]
+                ancestor[i] = k
+                if nxt == -1:
+                    parent[i] = k
+                i = nxt
+    return parent
+
+
+@njit(cache=True)
+def _postorder(parent):
+    n = parent.size
+    head = np.full(n, -1, np.int64)
+    nxt = np.full(n, -1, np.int64)
+    for j in range(n - 1, -1, -1):
+        if parent[j] != -1:
+            nxt[j] = head[parent[j]]
+            head[parent[j]] = j
+    post = np.empty(n, np.int64)
+    stack = np.empty(n, np.int64)
+    k = 0
+    for r in range(n):
+        if parent[r] != -1:
+            continue
+        top = 0
+        stack[0] = r
+        while top >= 0:
+            p = stack[top]
+            c = head[p]
+            if c == -1:
+                top -= 1
+                post[k] = p
+                k += 1
+            else:
+                head[p] = nxt[c]
+                top += 1
+                stack[top] = c
+    return post
+
+
+@njit(cache=True)
+def _colcounts(indptr, indices, perm, iperm, parent):
+    """Column counts of L (diagonal included) for a postordered P A P^T (Gilbert, Ng & Peyton;
+    the symmetric case of CSparse's cs_counts)."""
+    n = parent.size
+    first = np.full(n, -1, np.int64)
+    maxfirst = np.full(n, -1, np.int64)
+    prevleaf = np.full(n, -1, np.int64)
+    ancestor = np.arange(n)
+    delta = np.zeros(n, np.int64)
+    for k in range(n):
+        j = k
+        delta[j] = 1 if first[j] == -1 else 0
+        while j != -1 and first[j] == -1:
+            first[j] = k
+            j = parent[j]
+    for j in range(n):
+        if parent[j] != -1:
+            delta[parent[j]] -= 1
+        oj = perm[j]
+        for p in range(indptr[oj], indptr[oj + 1]):
+            i = iperm[indices[p]]
+            if i <= j or first[j] <= maxfirst[i]:
+                continue
+            maxfirst[i] = first[j]
+            jprev = prevleaf[i]
+            prevleaf[i] = j
+            delta[j] += 1
+            if jprev != -1:
+                q = jprev
+                while q != ancestor[q]:
+                    q = ancestor[q]
+                s = jprev
+                while s != q:
+                    sp = ancestor[s]
+                    ancestor[s] = q
+                    s = sp
+                delta[q] -= 1
+        if parent[j] != -1:
+            ancestor[j] = parent[j]
+    for j in range(n):
+        if parent[j] != -1:
+            delta[parent[j]] += delta[j]
+    return delta
+
+
+@njit(cache=True)
+def _supernodes(parent, counts):
+    """Fundamental supernodes of a postordered etree, then relaxed amalgamation (CHOLMOD's
+    rule): a supernode is merged into its parent when the two are contiguous and the merged
+    block stays narrow or adds few explicit zeros."""
+    n = parent.size
+    nchild = np.zeros(n, np.int64)
+    for j in range(n):
+        if parent[j] != -1:
+            nchild[parent[j]] += 1
+    start = np.empty(n + 1, np.int64)
+    ns = 0
+    for j in range(n):
+        if (j == 0 or parent[j - 1] != j or counts[j - 1] != counts[j] + 1
+                or nchild[j] != 1):
+            start[ns] = j
+            ns += 1
+    start[ns] = n
+    snode = np.empty(n, np.int64)
+    for s in range(ns):
+        for j in range(start[s], start[s + 1]):
+            snode[j] = s
+    width = np.empty(ns, np.int64)
+    rows = np.empty(ns, np.int64)
+    zeros = np.zeros(ns, np.int64)
+    sparent = np.full(ns, -1, np.int64)
+    for s in range(ns):
+        width[s] = start[s + 1] - start[s]
+        rows[s] = counts[start[s]]
+        p = parent[start[s + 1] - 1]
+        if p != -1:
+            sparent[s] = snode[p]
+    keep = np.ones(ns, np.bool_)
+    for s in range(ns - 1):
+        t = s + 1
+        if sparent[s] != t:
+            continue
+        ws, wt = width[s], width[t]
+        new_rows = ws + rows[t]
+        stored_s = ws * new_rows - ws * (ws - 1) // 2
+        stored_t = wt * rows[t] - wt * (wt - 1) // 2
+        add = zeros[s] + zeros[t] + stored_s - (ws * rows[s] - ws * (ws - 1) // 2)
+        w = ws + wt
+        frac = add / (stored_s + stored_t)
+        if w <= 4 or (w <= 16 and frac < 0.8) or (w <= 48 and frac < 0.1) or frac < 0.05:
+            keep[s] = False
+            width[t] = w
+            rows[t] = new_rows
+            zeros[t] = add
+            start[t] = start[s]
+    out = np.empty(ns + 1, np.int64)
+    m = 0
+    for s in range(ns):
+        if keep[s]:
+            out[m] = start[s]
+            m += 1
+    out[m] = n
+    return out[:m + 1]
+
+
+@njit(cache=True)
+def _symbolic(indptr, indices, perm, iperm, parent, sstart):
+    """Row structures R_s (sorted, starting with the supernode's own columns)."""
+    n = parent.size
+    ns = sstart.size - 1
+    snode = np.empty(n, np.int64)
+    for s in range(ns):
+        for j in range(sstart[s], sstart[s + 1]):
+            snode[j] = s
+    sparent = np.full(ns, -1, np.int64)
+    for s in range(ns):
+        p = parent[sstart[s + 1] - 1]
+        if p != -1:
+            sparent[s] = snode[p]
+    # children lists
+    head = np.full(ns, -1, np.int64)
+    nxt = np.full(ns, -1, np.int64)
+    for s in range(ns - 1, -1, -1):
+        if sparent[s] != -1:
+            nxt[s] = head[sparent[s]]
+            head[sparent[s]] = s
+    mark = np.full(n, -1, np.int64)
+    rptr = np.zeros(ns + 1, np.int64)
+    cap = 4 * (n + 1)
+    rind = np.empty(cap, np.int64)
+    tmp = np.empty(n, np.int64)
+    for s in range(ns):
+        f, l = sstart[s], sstart[s + 1]
+        m = 0
+        for j in range(f, l):
+            mark[j] = s
+            tmp[m] = j
+            m += 1
+        for j in range(f, l):
+            oj = perm[j]
+            for p in range(indptr[oj], indptr[oj + 1]):
+                i = iperm[indices[p]]
+                if i >= l and mark[i] != s:
+                    mark[i] = s
+                    tmp[m] = i
+                    m += 1
+        c = head[s]
+        while c != -1:
+            for p in range(rptr[c], rptr[c + 1]):
+                i = rind[p]
+                if i >= l and mark[i] != s:
+                    mark[i] = s
+                    tmp[m] = i
+                    m += 1
+            c = nxt[c]
+        if rptr[s] + m > cap:
+            cap = max(2 * cap, rptr[s] + m)
+            new = np.empty(cap, np.int64)
+            new[:rptr[s]] = rind[:rptr[s]]
+            rind = new
+        rind[rptr[s]:rptr[s] + m] = np.sort(tmp[:m])
+        rptr[s + 1] = rptr[s] + m
+    return snode, sparent, rptr, rind[:rptr[ns]].copy()
+
+
+@njit(cache=True)
+def _block_offsets(sstart, rptr):
+    ns = sstart.size - 1
+    lptr = np.zeros(ns + 1, np.int64)
+    for s in range(ns):
+        lptr[s + 1] = lptr[s] + (rptr[s + 1] - rptr[s]) * (sstart[s + 1] - sstart[s])
+    return lptr
+
+
+@njit(cache=True)
+def _find(rind, a, b, x):
+    """Position of x in the sorted rind[a:b] (binary search), or -1."""
+    lo, hi = a, b
+    while lo < hi:
+        mid = (lo + hi) // 2
+        if rind[mid] < x:
+            lo = mid + 1
+        else:
+            hi = mid
+    if lo < b and rind[lo] == x:
+        return lo - a
+    return -1
+
+
+@njit(cache=True)
+def _scatter_input(indptr, indices, data, perm, iperm, sstart, snode, rptr, rind, lptr):
+    """The lower triangle of P A P^T into the supernodal blocks (a position map per supernode)."""
+    vals = np.zeros(lptr[-1])
+    n = perm.size
+    pos = np.empty(n, np.int64)
+    for s in range(sstart.size - 1):
+        f, l = sstart[s], sstart[s + 1]
+        w = l - f
+        for q in range(rptr[s], rptr[s + 1]):
+            pos[rind[q]] = q - rptr[s]
+        for j in range(f, l):
+            oj = perm[j]
+            for p in range(indptr[oj], indptr[oj + 1]):
+                i = iperm[indices[p]]
+                if i >= j:
+                    vals[lptr[s] + pos[i] * w + (j - f)] += data[p]
+    return vals
+
+
+@njit(cache=True)
+def _relpos(rind, rs, r, q1, rt0, rt1, rel):
+    """rel[q] = position in R_t (rind[rt0:rt1]) of rind[rs + q], for q = q1, ..., r - 1."""
+    p = rt0 + rind[rs + q1] - rind[rt0]
+    for q in range(q1, r):
+        x = rind[rs + q]
+        while rind[p] != x:
+            p += 1
+        rel[q] = p - rt0
+
+
+@njit(cache=True)
+def _run_end(rind, rs, r, q, lt):
+    qe = q
+    while qe < r and rind[rs + qe] < lt:
+        qe += 1
+    return qe
+
+
+@njit(cache=True, fastmath=_FM)
+def _tri_inverse(B, w, Li):
+    """Li = inverse of the lower triangular B[:w, :w] (row-oriented, contiguous inner loops)."""
+    for i in range(w):
+        for j in range(i + 1):
+            Li[i, j] = 0.0
+        Li[i, i] = 1.0
+        for j in range(i):
+            a = B[i, j]
+            if a != 0.0:
+                for k in range(j + 1):
+                    Li[i, k] -= a * Li[j, k]
+        d = 1.0 / B[i, i]
+        for k in range(i + 1):
+            Li[i, k] *= d
+        for k in range(i + 1, w):
+            Li[i, k] = 0.0
+
+
+@njit(cache=True, fastmath=_FM)
+def _factor(vals, sstart, snode, rptr, rind, lptr):
+    """Right-looking supernodal Cholesky in place; returns 0 or (1 + column) of a bad pivot."""
+    ns = sstart.size - 1
+    maxr = 0
+    maxw = 0
+    for s in range(ns):
+        maxr = max(maxr, rptr[s + 1] - rptr[s])
+        maxw = max(maxw, sstart[s + 1] - sstart[s])
+    rel = np.empty(maxr, np.int64)
+    for s in range(ns):
+        f = sstart[s]
+        w = sstart[s + 1] - f
+        r = rptr[s + 1] - rptr[s]
+        rs = rptr[s]
+        m = r - w
+        B = vals[lptr[s]:lptr[s + 1]].reshape(r, w)
+        # Cholesky of the diagonal block and solve of the block below, column by column
+        for k in range(w):
+            d = B[k, k]
+            for j in range(k):
+                d -= B[k, j] * B[k, j]
+            if not d > 0.0:
+                return f + k + 1
+            d = np.sqrt(d)
+            B[k, k] = d
+            for i in range(k + 1, r):
+                x = B[i, k]
+                for j in range(k):
+                    x -= B[i, j] * B[k, j]
+                B[i, k] = x / d
+        if m == 0:
+            continue
+        # scatter -Bb Bb^T into the ancestors, one ancestor supernode at a time
+        q = w
+        while q < r:
+            t = snode[rind[rs + q]]
+            ft = sstart[t]
+            wt = sstart[t + 1] - ft
+            qe = _run_end(rind, rs, r, q, ft + wt)
+            _relpos(rind, rs, r, q, rptr[t], rptr[t + 1], rel)
+            T = vals[lptr[t]:lptr[t + 1]].reshape(rptr[t + 1] - rptr[t], wt)
+            for q2 in range(q, r):
+                row = rel[q2]
+                for qc in range(q, min(qe, q2 + 1)):
+                    x = 0.0
+                    for k in range(w):
+                        x += B[q2, k] * B[qc, k]
+                    T[row, rind[rs + qc] - ft] -= x
+            q = qe
+    return 0
+
+
+@njit(cache=True, fastmath=_FM)
+def _selinv(vals, sstart, snode, rptr, rind, lptr):
+    """Blocked Takahashi recursion, in place: on entry the Cholesky factor, on exit Z = A^-1 on
+    the supernodal pattern (full diagonal blocks)."""
+    ns = sstart.size - 1
+    maxr = 0
+    maxw = 0
+    for s in range(ns):
+        maxr = max(maxr, rptr[s + 1] - rptr[s])
+        maxw = max(maxw, sstart[s + 1] - sstart[s])
+    rel = np.empty(maxr, np.int64)
+    Zbuf = np.empty(maxr * maxr)
+    Libuf = np.empty(maxw * maxw)
+    LiTbuf = np.empty(maxw * maxw)
+    LhTbuf = np.empty(maxr * maxw)
+    YTbuf = np.empty(maxr * maxw)
+    for s in range(ns - 1, -1, -1):
+        f = sstart[s]
+        w = sstart[s + 1] - f
+        r = rptr[s + 1] - rptr[s]
+        rs = rptr[s]
+        B = vals[lptr[s]:lptr[s + 1]].reshape(r, w)
+        m = r - w
+        Li = Libuf[:w * w].reshape(w, w)
+        _tri_inverse(B, w, Li)
+        LiT = LiTbuf[:w * w].reshape(w, w)          # upper triangular L_ss^-T
+        for a in range(w):
+            for b in range(w):
+                LiT[a, b] = Li[b, a]
+        # LhT = (L_Rs L_ss^-1)^T, w x m
+        LhT = LhTbuf[:m * w].reshape(w, m)
+        for i in range(m):
+            for j in range(w):
+                x = 0.0
+                for k in range(j, w):
+                    x += B[w + i, k] * LiT[j, k]
+                LhT[j, i] = x
+        # gather the lower triangle of Z_RR (m x m) from the ancestors, then mirror it
+        Z = Zbuf[:m * m].reshape(m, m)
+        q = w
+        while q < r:
+            t = snode[rind[rs + q]]
+            ft = sstart[t]
+            wt = sstart[t + 1] - ft
+            qe = _run_end(rind, rs, r, q, ft + wt)
+            _relpos(rind, rs, r, q, rptr[t], rptr[t + 1], rel)
+            T = vals[lptr[t]:lptr[t + 1]].reshape(rptr[t + 1] - rptr[t], wt)
+            for q2 in range(q, r):
+                row = rel[q2]
+                for qc in range(q, min(qe, q2 + 1)):
+                    Z[q2 - w, qc - w] = T[row, rind[rs + qc] - ft]
+            q = qe
+        for i in range(m):
+            for j in range(i):
+                Z[j, i] = Z[i, j]
+        # Y = Z_RR Lhat (stored transposed) ; Z_Rs = -Y ; Z_ss = D^-1 + Lhat^T Y
+        YT = YTbuf[:m * w].reshape(w, m)
+        for i in range(m):
+            for j in range(w):
+                x = 0.0
+                for k in range(m):
+                    x += LhT[j, k] * Z[i, k]
+                YT[j, i] = x
+        for i in range(w):
+            for j in range(i + 1):
+                x = 0.0
+                for k in range(max(i, j), w):         # D^-1 = L_ss^-T L_ss^-1
+                    x += LiT[i, k] * LiT[j, k]
+                for k in range(m):
+                    x += LhT[i, k] * YT[j, k]
+                B[i, j] = x
+                B[j, i] = x
+        for i in range(m):
+            for j in range(w):
+                B[w + i, j] = -YT[j, i]
+    return 0
+
+
+@njit(cache=True)
+def _extract(indptr, indices, perm, iperm, sstart, snode, rptr, rind, lptr, vals):
+    """Z at the pattern of A, aligned with A's CSC data."""
+    out = np.empty(indices.size)
+    n = perm.size
+    pos = np.empty(n, np.int64)
+    for s in range(sstart.size - 1):
+        f, l = sstart[s], sstart[s + 1]
+        w = l - f
+        for q in range(rptr[s], rptr[s + 1]):
+            pos[rind[q]] = q - rptr[s]
+        for j in range(f, l):
+            oj = perm[j]
+            for p in range(indptr[oj], indptr[oj + 1]):
+                a = iperm[indices[p]]
+                if a >= j:
+                    out[p] = vals[lptr[s] + pos[a] * w + (j - f)]
+                else:
+                    t = snode[a]
+                    wt = sstart[t + 1] - sstart[t]
+                    qq = _find(rind, rptr[t], rptr[t + 1], j)
+                    out[p] = vals[lptr[t] + qq * wt + (a - sstart[t])]
+    return out
+
+
+@njit(cache=True)
+def _asymmetry(indptr, indices, data):
+    """Largest |A_ij - A_ji| of a CSC matrix with sorted indices, or -1.0 if the pattern is not
+    symmetric (one pass: the mirror of column j's entry i is the next unvisited one of column i)."""
+    n = indptr.size - 1
+    cursor = indptr[:-1].copy()
+    worst = 0.0
+    for j in range(n):
+        for p in range(indptr[j], indptr[j + 1]):
+            i = indices[p]
+            c = cursor[i]
+            if c >= indptr[i + 1] or indices[c] != j:
+                return -1.0
+            cursor[i] = c + 1
+            worst = max(worst, abs(data[p] - data[c]))
+    return worst
+
+
+@njit(cache=True)
+def _unit_factor_csc(sstart, rptr, rind, lptr, vals):
+    """The supernodal Cholesky factor as ``d`` and the strictly lower unit factor in CSC."""
+    ns = sstart.size - 1
+    n = sstart[ns]
+    d = np.empty(n)
+    indptr = np.zeros(n + 1, np.int64)
+    for s in range(ns):
+        r = rptr[s + 1] - rptr[s]
+        for j in range(sstart[s], sstart[s + 1]):
+            indptr[j + 1] = indptr[j] + r - (j - sstart[s]) - 1
+    indices = np.empty(indptr[n], np.int64)
+    data = np.empty(indptr[n])
+    for s in range(ns):
+        f = sstart[s]
+        w = sstart[s + 1] - f
+        r = rptr[s + 1] - rptr[s]
+        base = lptr[s]
+        for j in range(f, f + w):
+            c = j - f
+            piv = vals[base + c * w + c]
+            d[j] = piv * piv
+            p = indptr[j]
+            for q in range(c + 1, r):
+                indices[p] = rind[rptr[s] + q]
+                data[p] = vals[base + q * w + c] / piv
+                p += 1
+    return indptr, indices, data, d
+
+
+def _check_sparse_spd(N, name="N"):
+    """A square, symmetric, finite scipy.sparse matrix as canonical CSC (sorted, no duplicates);
+    the caller's matrix is never modified."""
     if not sps.issparse(N):
-        raise ShapeError("N must be a scipy.sparse matrix")
+        raise ArgumentTypeError(f"{name} must be a scipy.sparse matrix, got {type(N).__name__}")
     if N.ndim != 2 or N.shape[0] != N.shape[1]:
-        raise ShapeError(f"N must be square, got {N.shape}")
-    N = sps.csc_matrix(N, dtype=float)
-    N.sum_duplicates()
-    N.sort_indices()
+        raise ShapeError(f"{name} must be square, got shape {N.shape}")
+    if N.shape[0] == 0:
+        raise ShapeError(f"{name} is empty")
+    if np.iscomplexobj(N.data) or N.dtype.kind not in "biuf":
+        raise ArgumentTypeError(f"{name} must have real entries, got dtype {N.dtype}")
+    N = N.tocsc(copy=False) if N.format == "csc" else N.tocsc()
+    if N.dtype != np.float64:
+        N = N.astype(np.float64)
+    if not N.has_canonical_format:
+        N = N.copy()
+        N.sum_duplicates()
     if not np.all(np.isfinite(N.data)):
-        raise ShapeError("N contains NaN or inf")
-    asym = abs(N - N.T)
-    scale = abs(N).max() if N.nnz else 0.0
-    if asym.nnz and asym.max() > 1e-10 * scale:
-        raise CovarianceError("N is not symmetric")
+        raise NonFiniteError(f"{name} contains NaN or inf")
+    scale = np.abs(N.data).max(initial=0.0)
+    asym = _asymmetry(N.indptr, N.indices, N.data)
+    if asym < 0:  # the stored pattern is not symmetric (explicit zeros on one side only)
+        asym = abs(N - N.T).max()
+    if asym > 1e-10 * scale:
+        raise CovarianceError(f"{name} is not symmetric (largest |N_ij - N_ji| = {asym:.3g}, "
+                              f"largest entry {scale:.3g})")
     return N
 
 
-def _symbolic_pattern(Ap):
-    """Column patterns (strictly lower, sorted) of the Cholesky factor of the symmetric CSC
-    matrix ``Ap`` by the elimination tree: pattern(j) = {i > j: A_ij != 0} united with the
-    patterns of the children of j, less j."""
-    n = Ap.shape[0]
-    children = [[] for _ in range(n)]
-    pats = [None] * n
-    indptr, indices = Ap.indptr, Ap.indices
-    for j in range(n):
-        col = indices[indptr[j]:indptr[j + 1]]
-        parts = [col[col > j]]
-        for c in children[j]:
-            pc = pats[c]
-            parts.append(pc[pc > j])
-        p = np.unique(np.concatenate(parts)) if len(parts) > 1 else parts[0]
-        pats[j] = p
-        if p.size:
-            children[p[0]].append(j)
-    return pats
+def _mmd_order(N):
+    """SuperLU's multiple minimum degree ordering of ``N + N^T``. scipy exposes SuperLU's
+    orderings only with a factorization; an incomplete one that drops every fill entry costs
+    about as much as the ordering itself."""
+    lu = spla.spilu(N, drop_tol=np.inf, fill_factor=1, permc_spec="MMD_AT_PLUS_A",
+                    diag_pivot_thresh=0.0, options=dict(SymmetricMode=True))
+    return np.argsort(lu.perm_c)
 
 
-def ldl_factor(N):
-    """Sparse ``P N P^T = L D L^T`` with a fill-reducing ordering.
+def _inverse_permutation(p):
+    ip = np.empty(p.size, np.int64)
+    ip[p] = np.arange(p.size)
+    return ip
 
-    The ordering is SuperLU's multiple minimum degree on ``N + N^T``; the numeric factorization
-    is SuperLU (``scipy.sparse.linalg.splu``) in symmetric mode without pivoting, so
-    ``U = D L^T``; the structural pattern of ``L`` is recomputed from the elimination tree (so it
-    is closed under the fill rule even where values cancel).
+
+def _analyse(N, ordering):
+    """Ordering, postordered elimination tree, column counts and supernodes of N."""
+    n = N.shape[0]
+    indptr, indices = N.indptr, N.indices
+    lower = (N.nnz + n) // 2
+    candidates = []
+    if ordering in ("auto", "natural"):
+        candidates.append(np.arange(n))
+    if ordering in ("auto", "mmd"):
+        candidates.append(None)
+    best = None
+    for p0 in candidates:
+        if p0 is None:
+            if best is not None and best[0] <= 1.2 * lower:
+                break  # the natural ordering is within 20 % of the no-fill bound: keep it
+            p0 = _mmd_order(N)
+        parent0 = _etree(indptr, indices, p0, _inverse_permutation(p0))
+        post = _postorder(parent0)
+        perm = p0[post]
+        iperm = _inverse_permutation(perm)
+        ipost = _inverse_permutation(post)
+        pp = parent0[post]
+        parent = np.where(pp >= 0, ipost[np.maximum(pp, 0)], -1)
+        counts = _colcounts(indptr, indices, perm, iperm, parent)
+        nnz = int(counts.sum())
+        if best is None or nnz < best[0]:
+            best = (nnz, perm, iperm, parent, counts)
+    nnz, perm, iperm, parent, counts = best
+    sstart = _supernodes(parent, counts)
+    snode, _, rptr, rind = _symbolic(indptr, indices, perm, iperm, parent, sstart)
+    lptr = _block_offsets(sstart, rptr)
+    return _Symbolic(perm, iperm, sstart, snode, rptr, rind, lptr, nnz - n)
+
+
+@dataclass(frozen=True)
+class _Symbolic:
+    perm: np.ndarray
+    iperm: np.ndarray
+    sstart: np.ndarray
+    snode: np.ndarray
+    rptr: np.ndarray
+    rind: np.ndarray
+    lptr: np.ndarray
+    nnz_L: int
+
+
+def _cholesky(N, ordering):
+    sym = _analyse(N, ordering)
+    vals = _scatter_input(N.indptr, N.indices, N.data, sym.perm, sym.iperm, sym.sstart,
+                          sym.snode, sym.rptr, sym.rind, sym.lptr)
+    bad = _factor(vals, sym.sstart, sym.snode, sym.rptr, sym.rind, sym.lptr)
+    if bad:
+        raise CovarianceError(f"N is not positive definite (pivot {bad - 1} of the ordered "
+                              "matrix is not positive)")
+    # scale-free singularity test: the pivot over the diagonal entry is the fraction of the
+    # variable's weight not explained by the variables ordered before it
+    piv = _diagonal_of_factor(sym.sstart, sym.lptr, vals) ** 2
+    diag = N.diagonal()[sym.perm]
+    if np.any(piv * MAX_CONDITION < diag):
+        raise SingularMatrixError(f"N is numerically singular (smallest relative pivot "
+                                  f"{np.min(piv / diag):.2g}, bound 1/{MAX_CONDITION:.0e})")
+    return sym, vals
+
+
+def _diagonal_of_factor(sstart, lptr, vals):
+    w = np.diff(sstart)
+    col = np.arange(sstart[-1]) - np.repeat(sstart[:-1], w)
+    return vals[np.repeat(lptr[:-1], w) + col * np.repeat(w, w) + col]
+
+
+def ldl_factor(N, ordering="auto"):
+    """Sparse ``P N P^T = L D L^T`` with a fill-reducing ordering, by the book's supernodal
+    Cholesky factorization.
+
+    The ordering is the natural one when its factor has at most 20 % more nonzeros than the
+    lower triangle of ``N`` (a banded matrix), else SuperLU's multiple minimum degree on
+    ``N + N^T``; the elimination tree is postordered, columns with nested patterns are grouped
+    into supernodes (dense blocks, CHOLMOD's relaxed amalgamation), and the factorization is a
+    right-looking supernodal Cholesky ``N = L_c L_c^T`` with ``D = diag(L_c)^2``,
+    ``L = L_c D^-1/2``.
+
+    Parameters
+    ----------
+    N : scipy.sparse matrix (n, n)
+        Symmetric positive definite.
+    ordering : {"auto", "mmd", "natural"}
 
     Returns
     -------
     perm : ndarray (n,)
         ``N[perm][:, perm] = L D L^T``.
     L : scipy.sparse.csc_matrix
-        Strictly lower triangular part of the unit lower factor, with the full structural
-        pattern (explicit zeros kept).
+        Strictly lower triangular part of the unit lower factor, with the structural pattern of
+        the supernodal factor (explicit zeros kept; the pattern is closed under the fill rule).
     d : ndarray (n,)
         Diagonal of D (all positive).
 
     Raises
     ------
-    ShapeError, CovarianceError
-        N not square sparse, or not symmetric, or not positive definite.
+    ArgumentTypeError, ShapeError, NonFiniteError
+        N not a real square sparse matrix, or not finite.
+    CovarianceError
+        N not symmetric or not positive definite.
+    SingularMatrixError
+        N numerically singular (a relative pivot below ``1 / MAX_CONDITION``).
     """
+    check_option(ordering, ("auto", "mmd", "natural"), "ordering")
     N = _check_sparse_spd(N)
+    sym, vals = _cholesky(N, ordering)
+    indptr, indices, data, d = _unit_factor_csc(sym.sstart, sym.rptr, sym.rind, sym.lptr, vals)
     n = N.shape[0]
-    try:
-        lu = spla.splu(N, permc_spec="MMD_AT_PLUS_A", diag_pivot_thresh=0.0,
-                       options=dict(SymmetricMode=True))
-    except RuntimeError as exc:  # exactly singular
-        raise CovarianceError(f"N is not positive definite ({exc})") from None
-    if not np.array_equal(lu.perm_r, lu.perm_c):
-        raise CovarianceError("N is not positive definite (the factorization had to pivot)")
-    perm = np.argsort(lu.perm_c)
-    d = lu.U.diagonal()
-    if np.any(d <= 0) or not np.all(np.isfinite(d)):
-        raise CovarianceError("N is not positive definite (non-positive pivot in L D L^T)")
-    Ap = N[perm][:, perm].tocsc()
-    Ap.sort_indices()
-    pats = _symbolic_pattern(Ap)
-    counts = np.array([p.size for p in pats], dtype=np.int64)
-    indptr = np.concatenate([[0], np.cumsum(counts)])
-    indices = np.concatenate(pats) if n else np.zeros(0, int)
-    cols = np.repeat(np.arange(n), counts)
-    # scatter the numeric values of SuperLU's L (strictly lower part) into the pattern
-    Lsl = sps.tril(lu.L, k=-1).tocoo()
-    keys = cols * n + indices
-    qkeys = Lsl.col.astype(np.int64) * n + Lsl.row
-    pos = np.searchsorted(keys, qkeys)
-    if np.any(pos >= keys.size) or np.any(keys[np.minimum(pos, keys.size - 1)] != qkeys):
-        raise SingularMatrixError("internal error: numeric factor outside the symbolic pattern")
-    data = np.zeros(indices.size)
-    data[pos] = Lsl.data
-    L = sps.csc_matrix((data, indices, indptr), shape=(n, n))
-    return perm, L, d
+    return sym.perm, sps.csc_matrix((data, indices, indptr), shape=(n, n)), d
 
 
-def selected_inverse(N, return_info=False):
+def selected_inverse(N, return_info=False, ordering="auto"):
     """Entries of ``N^-1`` on the sparsity pattern of ``N``, without forming the dense inverse.
 
     Takahashi, Fagan & Chen (1973) recursion on the sparse factorization ``P N P^T = L D L^T``
     (cited in note 2, Sect. 2.4.2 (ii); book {ref}`rao-sec-selected`): with ``Z = (P N P^T)^-1``,
     for ``j = n-1, ..., 0`` and ``J`` the pattern of column j of L,
 
-    ``Z[J, j] = -Z[J, J] L[J, j]``,   ``Z[j, j] = 1/d_j - L[J, j]^T Z[J, j]``.
+    ``Z[J, j] = -Z[J, J] L[J, j]``,   ``Z[j, j] = 1/d_j - L[J, j]^T Z[J, j]``,
 
-    Only entries on the (closed) pattern of ``L + L^T`` are ever computed; it contains the
-    pattern of N.
+    book {eq}`rao-eq-takahashi`. It runs blocked, one supernode ``S`` (columns with a common
+    pattern ``R`` below them) at a time, with dense kernels (book {eq}`rao-eq-takahashi-block`):
+    ``Z[R, S] = -Z[R, R] Lhat[R, S]``, ``Z[S, S] = D_S^-1 - Lhat[R, S]^T Z[R, S]``, where
+    ``Lhat[R, S] = L_c[R, S] L_c[S, S]^-1`` and ``D_S = L_c[S, S] L_c[S, S]^T`` come from the
+    supernodal Cholesky factor of :func:`ldl_factor`. The factor is overwritten by Z in place,
+    so the memory is that of the factor. Only entries on the (closed) pattern of ``L + L^T``
+    are computed; it contains the pattern of N. The cost grows like that of the factorization.
 
     Parameters
     ----------
     N : scipy.sparse matrix (n, n)
         Symmetric positive definite.
     return_info : bool
-        Also return a dict with ``nnz_N``, ``nnz_L`` (strictly lower factor incl. fill), ``perm``.
+        Also return a dict with ``nnz_N``, ``nnz_L`` (strictly lower factor incl. fill),
+        ``perm``, ``supernodes`` and ``stored`` (entries of the supernodal blocks).
+    ordering : {"auto", "mmd", "natural"}
+        Fill-reducing ordering, see :func:`ldl_factor`.
 
     Returns
     -------
@@ -317,63 +916,19 @@ def selected_inverse(N, return_info=False):
 
     Raises
     ------
-    ShapeError, CovarianceError
-        Not a square sparse matrix, not symmetric, or not positive definite.
+    ArgumentTypeError, ShapeError, NonFiniteError, CovarianceError, SingularMatrixError
+        As :func:`ldl_factor`.
     """
+    check_option(ordering, ("auto", "mmd", "natural"), "ordering")
     N = _check_sparse_spd(N)
-    n = N.shape[0]
-    perm, L, d = ldl_factor(N)
-    indptr, rows, lval = L.indptr, L.indices, L.data
-    cols = np.repeat(np.arange(n), np.diff(indptr))
-    keys = cols.astype(np.int64) * n + rows          # sorted: CSC with sorted rows
-    z = np.zeros(rows.size)                           # Z on the strictly lower pattern
-    zd = np.zeros(n)                                  # diagonal of Z
-    tril_cache = {}
-    for j in range(n - 1, -1, -1):
-        a, b = indptr[j], indptr[j + 1]
-        J = rows[a:b]
-        lj = lval[a:b]
-        m = J.size
-        if m == 0:
-            zd[j] = 1.0 / d[j]
-            continue
-        if m not in tril_cache:
-            tril_cache[m] = np.tril_indices(m, -1)
-        r, c = tril_cache[m]
-        S = np.empty((m, m))
-        S[np.arange(m), np.arange(m)] = zd[J]
-        if r.size:
-            q = J[c].astype(np.int64) * n + J[r]
-            pos = np.searchsorted(keys, q)
-            # the filled pattern is closed under the recursion; reading outside it would
-            # silently take a wrong entry, so check membership
-            if np.any(pos >= keys.size) or np.any(keys[np.minimum(pos, keys.size - 1)] != q):
-                raise SingularMatrixError("internal error: Takahashi recursion left the filled "
-                                          "pattern of L")
-            vals = z[pos]
-            S[r, c] = vals
-            S[c, r] = vals
-        zj = -S @ lj
-        z[a:b] = zj
-        zd[j] = 1.0 / d[j] - lj @ zj
-    # read Z at N's pattern, mapped to the permuted ordering
-    iperm = np.empty(n, dtype=np.int64)
-    iperm[perm] = np.arange(n)
-    Nc = N.tocoo()
-    pi, pj = iperm[Nc.row], iperm[Nc.col]
-    lo, hi = np.minimum(pi, pj), np.maximum(pi, pj)
-    out = np.empty(Nc.nnz)
-    diag = lo == hi
-    out[diag] = zd[lo[diag]]
-    off = ~diag
-    q = lo[off] * n + hi[off]
-    pos = np.searchsorted(keys, q)
-    if np.any(pos >= keys.size) or np.any(keys[np.minimum(pos, keys.size - 1)] != q):
-        raise SingularMatrixError("internal error: pattern of N outside the filled pattern")
-    out[off] = z[pos]
-    res = sps.csc_matrix((out, (Nc.row, Nc.col)), shape=N.shape)
+    sym, vals = _cholesky(N, ordering)
+    _selinv(vals, sym.sstart, sym.snode, sym.rptr, sym.rind, sym.lptr)
+    out = _extract(N.indptr, N.indices, sym.perm, sym.iperm, sym.sstart, sym.snode, sym.rptr,
+                   sym.rind, sym.lptr, vals)
+    res = sps.csc_matrix((out, N.indices.copy(), N.indptr.copy()), shape=N.shape)
     if return_info:
-        return res, {"nnz_N": int(N.nnz), "nnz_L": int(L.nnz), "perm": perm}
+        return res, {"nnz_N": int(N.nnz), "nnz_L": sym.nnz_L, "perm": sym.perm,
+                     "supernodes": int(sym.sstart.size - 1), "stored": int(sym.lptr[-1])}
     return res
 
 
