@@ -8,10 +8,13 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from pcvnotes import (
+    ArgumentTypeError,
     CovarianceError,
     DegenerateGeometryError,
     InsufficientDataError,
+    InvalidValueError,
     ShapeError,
+    SingularMatrixError,
     rao,
     stats,
 )
@@ -151,8 +154,10 @@ def test_selected_inverse_banded_and_arrow():
 
 
 def test_selected_inverse_rejects():
-    with pytest.raises(ShapeError):
+    with pytest.raises(ArgumentTypeError):
         rao.selected_inverse(np.eye(3))
+    with pytest.raises(SingularMatrixError):
+        rao.selected_inverse(sps.csc_matrix(np.ones((3, 3)) + 1e-15 * np.eye(3)))
     with pytest.raises(CovarianceError):
         rao.selected_inverse(sps.csc_matrix(np.array([[1.0, 2.0], [0.0, 1.0]])))
     with pytest.raises(CovarianceError):
@@ -237,14 +242,14 @@ def test_scan_problem_rejects():
         rao.laser_scan_problem(rng, 301, 5)
     with pytest.raises(InsufficientDataError):
         rao.laser_scan_problem(rng, 12, 5)
-    with pytest.raises(ShapeError):
+    with pytest.raises(InvalidValueError):
         rao.bilinear_surface_design([1.2], [0.3], 4)
     sc, _ = rao.laser_scan_problem(rng, 60, 3)
     with pytest.raises(ShapeError):
         rao.estimate_model(sc, np.zeros(59), "A")
     with pytest.raises(ShapeError):
         rao.estimate_model(sc, np.zeros(60), "B")
-    with pytest.raises(ValueError):
+    with pytest.raises(InvalidValueError):
         rao.estimate_model(sc, np.zeros(60), "E")
 
 

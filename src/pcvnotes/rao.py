@@ -36,10 +36,14 @@ from .errors import (
 )
 from .validation import (
     MAX_CONDITION,
+    check_batch,
     check_covariance,
     check_finite,
+    check_integer,
     check_matrices,
     check_option,
+    check_positive,
+    check_rng,
     check_vectors,
 )
 
@@ -80,6 +84,37 @@ def _sym(a):
     return 0.5 * (a + np.swapaxes(a, -1, -2))
 
 
+def _inv_spd(N, name="normal matrix"):
+    """Inverse of a symmetric positive definite matrix, refusing numerically singular ones by a
+    scale-free criterion: the Cholesky pivots of the diagonally equilibrated matrix (each the
+    fraction of a variable's weight not explained by the ones before it) must exceed
+    ``1 / MAX_CONDITION``."""
+    d = np.diagonal(N, axis1=-2, axis2=-1)
+    if np.any(~(d > 0)):
+        raise SingularMatrixError(f"{name} is singular (a diagonal entry is {np.min(d):.3g})")
+    s = 1.0 / np.sqrt(d)
+    Ns = N * s[..., :, None] * s[..., None, :]
+    try:
+        Lc = np.linalg.cholesky(Ns)
+    except np.linalg.LinAlgError:
+        raise SingularMatrixError(f"{name} is singular or not positive definite") from None
+    piv = np.diagonal(Lc, axis1=-2, axis2=-1) ** 2
+    if np.any(piv * MAX_CONDITION < 1):
+        raise SingularMatrixError(f"{name} is numerically singular (smallest relative pivot "
+                                  f"{np.min(piv):.2g}, bound 1/{MAX_CONDITION:.0e}): the "
+                                  "unknowns are not determined")
+    Li = np.linalg.inv(Lc)
+    inv = np.swapaxes(Li, -1, -2) @ Li
+    return _sym(inv * s[..., :, None] * s[..., None, :])
+
+
+def _check_symmetric(a, name, rtol=1e-9):
+    scale = np.abs(a).max(initial=0.0)
+    if np.abs(a - np.swapaxes(a, -1, -2)).max(initial=0.0) > rtol * scale:
+        raise CovarianceError(f"{name} must be symmetric")
+    return a
+
+
 # --------------------------------------------------------------------------------------------
 # Rao's lemma
 # --------------------------------------------------------------------------------------------
@@ -111,21 +146,22 @@ def rao_covariance(X, cov0, gamma=None, Z=None, theta=None, check=True, rtol=1e-
     ShapeError, CovarianceError
         Also if ``Z^T X != 0`` while ``check`` is on, or if Sigma is not positive definite.
     """
-    X = check_matrices(X, (None, None), "X")
+    X = _check_design(X)
     n, u = X.shape
     cov0 = check_covariance(cov0, n, "cov0")
     out = cov0.copy()
     if gamma is not None:
-        gamma = check_matrices(gamma, (u, u), "gamma")
-        if not np.allclose(gamma, gamma.T, rtol=rtol, atol=0):
-            raise CovarianceError("gamma must be symmetric")
+        gamma = _check_symmetric(check_matrices(gamma, (u, u), "gamma"), "gamma", rtol)
+        if gamma.ndim != 2:
+            raise ShapeError(f"gamma must be ({u}, {u}), got {gamma.shape}")
         out = out + X @ gamma @ X.T
     if Z is not None:
         Z = check_matrices(Z, (n, None), "Z")
+        if Z.ndim != 2:
+            raise ShapeError(f"Z must be ({n}, m), got {Z.shape}")
         m = Z.shape[1]
         theta = np.eye(m) if theta is None else check_matrices(theta, (m, m), "theta")
-        if not np.allclose(theta, theta.T, rtol=rtol, atol=0):
-            raise CovarianceError("theta must be symmetric")
+        theta = _check_symmetric(theta, "theta", rtol)
         if check:
             zx = np.abs(Z.T @ X).max()
             scale = np.abs(Z).max() * np.abs(X).max() * n
@@ -141,15 +177,37 @@ def rao_parameter_covariance(X, cov0, gamma=None):
 
     ``(X^T Sigma^-1 X)^-1 = (X^T Sigma_0^-1 X)^-1 + Gamma``: the ``Theta`` term of (2.7) does not
     enter, the ``Gamma`` term adds itself. This is the closed form of note (2.9) under (2.7).
+
+    Raises
+    ------
+    ShapeError, NonFiniteError, ArgumentTypeError
+        Shapes that do not fit, NaN/inf, complex input.
+    SingularMatrixError
+        If ``X`` does not have full column rank (``N_0`` numerically singular).
+    CovarianceError
+        If ``cov0`` is not a covariance, ``gamma`` is not symmetric, or the result is not
+        positive definite.
     """
-    X = check_matrices(X, (None, None), "X")
+    X = _check_design(X)
     n, u = X.shape
     cov0 = check_covariance(cov0, n, "cov0")
     N0 = X.T @ np.linalg.solve(cov0, X)
-    out = np.linalg.inv(N0)
+    out = _inv_spd(_sym(N0), "N_0 = X^T Sigma_0^-1 X")
     if gamma is not None:
-        out = out + check_matrices(gamma, (u, u), "gamma")
-    return _sym(out)
+        gamma = _check_symmetric(check_matrices(gamma, (u, u), "gamma"), "gamma")
+        if gamma.ndim != 2:
+            raise ShapeError(f"gamma must be ({u}, {u}), got {gamma.shape}")
+        out = out + gamma
+    return check_covariance(_sym(out), u, "N_0^-1 + Gamma")
+
+
+def _check_design(X):
+    X = check_matrices(X, (None, None), "X")
+    if X.ndim != 2:
+        raise ShapeError(f"X must be a design matrix (N, U), got shape {X.shape}")
+    if X.shape[0] < X.shape[1] or X.shape[1] == 0:
+        raise InsufficientDataError(f"X has {X.shape[0]} rows for {X.shape[1]} unknowns")
+    return X
 
 
 def equicorrelated_mean_variance(sigma, rho, n):
@@ -166,15 +224,19 @@ def equicorrelated_mean_variance(sigma, rho, n):
         there; positive definite only in the open interval).
     InsufficientDataError
         If ``n < 1``.
+    InvalidValueError, NonFiniteError, ArgumentTypeError
+        If ``sigma`` is not positive and finite, or ``n`` not an integer.
     """
-    rho = np.asarray(rho, dtype=float)
-    sigma = np.asarray(sigma, dtype=float)
+    sigma = check_positive(sigma, "sigma")
+    rho = check_finite(rho, "rho")
+    n = check_integer(n, "n")
     if n < 1:
-        raise InsufficientDataError("need at least one value")
+        raise InsufficientDataError(f"need at least one value, got n = {n}")
+    check_batch(sigma=(sigma, 0), rho=(rho, 0))
     lo = -1.0 / (n - 1) if n > 1 else -np.inf
     if np.any(rho < lo - 1e-15) or np.any(rho > 1 + 1e-15):
         raise CovarianceError(f"rho must lie in [-1/(n-1), 1] = [{lo:.4g}, 1] for n = {n}")
-    return (1 + rho * (n - 1)) * sigma**2 / n
+    return (1 + rho * (n - 1)) * np.square(sigma) / n
 
 
 def conjugate_point(cov, x):
@@ -183,9 +245,18 @@ def conjugate_point(cov, x):
 
     Its direction ``u = Sigma x_perp`` is conjugate to ``x``: ``x^T Sigma^-1 u = 0``, the
     condition the residual of the weighted least squares fit satisfies. Batched over ``(..., 2)``.
+
+    Raises
+    ------
+    DegenerateGeometryError
+        If ``x`` is the zero vector (it has no direction).
     """
     cov = check_covariance(cov, 2, "cov")
-    x = check_finite(x, "x")
+    x = check_vectors(x, 2, "x")
+    check_batch(cov=(cov, 2), x=(x, 1))
+    if np.any(np.all(x == 0, axis=-1)):
+        raise DegenerateGeometryError("x must not be the zero vector: it has no direction")
+    x = x / np.abs(x).max(axis=-1, keepdims=True)   # scale-free: only the direction counts
     xp = np.stack([-x[..., 1], x[..., 0]], -1)
     u = (cov @ xp[..., None])[..., 0]
     w = np.einsum("...i,...i->...", u, np.linalg.solve(cov, u[..., None])[..., 0])
@@ -200,14 +271,18 @@ def weight_change_first_order(X, W, dW, l):
     The note prints the correction with a minus sign for the same ``e``; book
     {ref}`rao-sec-koch` shows that the plus sign is right. Returns ``(theta(W), approximation)``.
     """
-    X = check_matrices(X, (None, None), "X")
-    W = check_matrices(W, X.shape[:1] * 2, "W")
-    dW = check_matrices(dW, X.shape[:1] * 2, "dW")
-    l = check_finite(l, "l")
-    N = X.T @ W @ X
-    theta = np.linalg.solve(N, X.T @ W @ l)
+    X = _check_design(X)
+    W = check_covariance(W, X.shape[0], "W")
+    dW = _check_symmetric(check_matrices(dW, X.shape[:1] * 2, "dW"), "dW")
+    if dW.ndim != 2:
+        raise ShapeError(f"dW must be ({X.shape[0]}, {X.shape[0]}), got {dW.shape}")
+    l = check_vectors(l, X.shape[0], "l")
+    if l.ndim != 1:
+        raise ShapeError(f"l must have shape ({X.shape[0]},), got {l.shape}")
+    Ninv = _inv_spd(_sym(X.T @ W @ X))
+    theta = Ninv @ (X.T @ W @ l)
     e = l - X @ theta
-    return theta, theta + np.linalg.solve(N, X.T @ dW @ e)
+    return theta, theta + Ninv @ (X.T @ dW @ e)
 
 
 # --------------------------------------------------------------------------------------------
@@ -963,7 +1038,9 @@ class SelfCalibration:
 
     def __post_init__(self):
         if not sps.issparse(self.B):
-            raise ShapeError("B must be a scipy.sparse matrix")
+            raise ArgumentTypeError(f"B must be a scipy.sparse matrix, got {type(self.B).__name__}")
+        if not np.all(np.isfinite(self.B.data)):
+            raise NonFiniteError("B contains NaN or inf")
         n, _ = self.B.shape
         C = check_matrices(self.C, (n, None), "C")
         blocks = check_covariance(self.cov0_blocks, None, "cov0_blocks")
@@ -1053,12 +1130,19 @@ class SelfCalibrationResult:
     cov_theta: np.ndarray
 
 
+def _check_problem(sc):
+    if not isinstance(sc, SelfCalibration):
+        raise ArgumentTypeError(f"sc must be a SelfCalibration, got {type(sc).__name__}")
+    return sc
+
+
 def fusion_model(sc):
     """Design and observation covariances of the fusion models B and D.
 
     Returns ``X_D = [[B, C], [0, I]]`` (2.32), (2.53), the covariance (2.33) of model B and the
     joint covariance (2.23) = (2.54) of model D, all dense, for the observations ``(y, c_a)``.
     """
+    _check_problem(sc)
     Y, Cn = sc.n_obj, sc.n_cal
     X = sc.X.toarray()
     XD = np.block([[X], [np.zeros((Cn, Y)), np.eye(Cn)]])
@@ -1082,13 +1166,7 @@ def _gls_dense(X, y, cov):
         raise CovarianceError("covariance of the observations is not positive definite") from None
     A = np.linalg.solve(Lc, X)
     b = np.linalg.solve(Lc, y.reshape(-1, y.shape[-1]).T)
-    N = A.T @ A
-    try:
-        Lq = np.linalg.cholesky(N)
-    except np.linalg.LinAlgError:
-        raise SingularMatrixError("normal matrix is singular") from None
-    Li = np.linalg.inv(Lq)
-    cov_x = Li.T @ Li
+    cov_x = _inv_spd(_sym(A.T @ A))
     theta = (cov_x @ (A.T @ b)).T.reshape(y.shape[:-1] + (X.shape[1],))
     return theta, _sym(cov_x)
 
@@ -1114,17 +1192,20 @@ def estimate_model(sc, y, model, c_a=None):
     Returns
     -------
     SelfCalibrationResult
+
+    Raises
+    ------
+    ArgumentTypeError, ShapeError, NonFiniteError, InvalidValueError
+        Wrong problem type, shapes, NaN/inf, or an unknown model.
     """
-    y = check_finite(y, "y")
-    if y.shape[-1] != sc.n:
-        raise ShapeError(f"y must have shape (..., {sc.n}), got {y.shape}")
-    model = str(model).upper()
+    _check_problem(sc)
+    model = check_option(model, ("A", "B", "C", "D"), "model")
+    y = check_vectors(y, sc.n, "y")
     if model in ("B", "D"):
         if c_a is None:
             raise ShapeError(f"model {model} needs the prior calibration c_a")
-        c_a = check_finite(c_a, "c_a")
-        if c_a.shape[-1] != sc.n_cal:
-            raise ShapeError(f"c_a must have shape (..., {sc.n_cal}), got {c_a.shape}")
+        c_a = check_vectors(c_a, sc.n_cal, "c_a")
+        check_batch(y=(y, 1), c_a=(c_a, 1))
     if model in ("A", "B"):
         N = sc.normal_matrix(prior=model == "B")
         rhs = (sc.X.T @ (sc.W0 @ y.reshape(-1, sc.n).T)).T      # (K, U): n_0 of (2.30)
@@ -1147,7 +1228,6 @@ def estimate_model(sc, y, model, c_a=None):
         lb = np.concatenate([y, np.broadcast_to(c_a, y.shape[:-1] + (sc.n_cal,))], axis=-1)
         theta, cov = _gls_dense(XD, lb, covD)
         return SelfCalibrationResult(model, theta, cov)
-    raise ValueError(f"model must be one of 'A', 'B', 'C', 'D', got {model!r}")
 
 
 def table_covariances(sc):
@@ -1163,24 +1243,25 @@ def table_covariances(sc):
     dict
         Keys ``"A"``, ``"B"``, ``"C"``, ``"D"``; values ndarray (Y + C, Y + C).
     """
+    _check_problem(sc)
     Y, Cn = sc.n_obj, sc.n_cal
     N0 = sc.normal_matrix().toarray()
     M0 = sc.normal_matrix(prior=True).toarray()
-    A = _sym(np.linalg.inv(N0))
+    A = _inv_spd(N0, "N_0")
     E = np.zeros((Y + Cn, Y + Cn))
     E[Y:, Y:] = sc.cov_ca
     D = np.zeros_like(E)
-    D[:Y, :Y] = np.linalg.inv(N0[:Y, :Y])
+    D[:Y, :Y] = _inv_spd(N0[:Y, :Y], "B^T W_0 B")
     D[Y:, Y:] = sc.cov_ca
-    return {"A": A, "B": _sym(np.linalg.inv(M0)), "C": A + E, "D": _sym(D)}
+    return {"A": A, "B": _inv_spd(M0, "M_0"), "C": A + E, "D": _sym(D)}
 
 
 def loewner_eigenvalues(A, B):
     """Eigenvalues of ``A - B`` (symmetrized), ascending: ``A >= B`` in the Loewner order iff all
     are >= 0."""
-    A = np.asarray(A, dtype=float)
-    B = np.asarray(B, dtype=float)
-    if A.shape != B.shape or A.ndim != 2 or A.shape[0] != A.shape[1]:
+    A = check_finite(A, "A")
+    B = check_finite(B, "B")
+    if A.shape != B.shape or A.ndim != 2 or A.shape[0] != A.shape[1] or A.size == 0:
         raise ShapeError(f"need two square matrices of one shape, got {A.shape} and {B.shape}")
     return np.linalg.eigvalsh(_sym(A - B))
 
@@ -1194,16 +1275,17 @@ def bilinear_surface_design(u, v, knots):
     Raises
     ------
     ShapeError
+        If ``u`` and ``v`` differ in length or are empty.
+    InvalidValueError
         If a coordinate lies outside ``[0, 1]`` or ``knots < 2``.
     """
     u = check_finite(u, "u").ravel()
     v = check_finite(v, "v").ravel()
-    if u.shape != v.shape:
-        raise ShapeError("u and v must have the same length")
-    if knots < 2:
-        raise ShapeError("need at least 2 knots per axis")
+    if u.shape != v.shape or u.size == 0:
+        raise ShapeError(f"u and v must have one, nonzero length, got {u.size} and {v.size}")
+    knots = check_integer(knots, "knots", minimum=2)
     if np.any((u < 0) | (u > 1) | (v < 0) | (v > 1)):
-        raise ShapeError("surface coordinates must lie in [0, 1]")
+        raise InvalidValueError("surface coordinates must lie in [0, 1]")
     h = knots - 1
     iu = np.minimum((u * h).astype(int), h - 1)
     iv = np.minimum((v * h).astype(int), h - 1)
@@ -1237,8 +1319,23 @@ def scanner_calibration_design(u, v, stations, station_index, extent=10.0):
         Which station observed each point.
     """
     st = check_matrices(stations, (None, 3), "stations")
+    if st.ndim != 2 or st.shape[0] == 0:
+        raise ShapeError(f"stations must be (S, 3), got {st.shape}")
+    if np.any(st[:, 2] <= 0):
+        raise InvalidValueError("station heights (third coordinate) must be positive")
+    u = check_finite(u, "u").ravel()
+    v = check_finite(v, "v").ravel()
     idx = np.asarray(station_index)
-    pu, pv = np.asarray(u) * extent, np.asarray(v) * extent
+    if idx.dtype.kind not in "iu":
+        raise ArgumentTypeError(f"station_index must be integers, got dtype {idx.dtype}")
+    idx = idx.ravel()
+    if not (u.size == v.size == idx.size) or u.size == 0:
+        raise ShapeError(f"u, v and station_index must have one, nonzero length, got "
+                         f"{u.size}, {v.size}, {idx.size}")
+    if np.any((idx < 0) | (idx >= st.shape[0])):
+        raise InvalidValueError(f"station_index must lie in [0, {st.shape[0]})")
+    extent = check_positive(extent, "extent")
+    pu, pv = u * extent, v * extent
     d = np.hypot(pu - st[idx, 0], pv - st[idx, 1])
     H = st[idx, 2]
     rho = np.hypot(d, H)
@@ -1264,9 +1361,21 @@ def laser_scan_problem(rng, n_points, knots, block=3, sigma=1.0, rho_block=0.3,
     InsufficientDataError
         If ``n_points`` is not a positive multiple of ``block`` or too small for the unknowns.
     """
+    check_rng(rng)
     if stations is None:
         stations = np.array([[-3.0, 5.0, 1.5], [13.0, 3.0, 2.5], [5.0, 14.0, 2.0]])
-    stations = np.asarray(stations, dtype=float)
+    stations = check_matrices(stations, (None, 3), "stations")
+    n_points = check_integer(n_points, "n_points")
+    knots = check_integer(knots, "knots", minimum=2)
+    block = check_integer(block, "block", minimum=1)
+    sigma = check_positive(sigma, "sigma")
+    extent = check_positive(extent, "extent")
+    cal_std = check_positive(cal_std, "cal_std")
+    if np.ndim(cal_std) != 1 or np.size(cal_std) != 3:
+        raise ShapeError(f"cal_std must hold 3 standard deviations, got {np.shape(cal_std)}")
+    rho_block = float(check_finite(rho_block, "rho_block"))
+    if not (-1.0 / max(block - 1, 1) < rho_block < 1):
+        raise CovarianceError(f"rho_block = {rho_block} does not give a positive definite block")
     if n_points <= 0 or n_points % block:
         raise InsufficientDataError(f"n_points = {n_points} must be a positive multiple of "
                                     f"block = {block}")
@@ -1303,7 +1412,12 @@ def sample_scan(sc, theta, rng, size, joint=True):
     y : ndarray (size, n)
     c_a : ndarray (size, C)
     """
-    theta = check_finite(theta, "theta")
+    _check_problem(sc)
+    theta = check_vectors(theta, sc.n_obj + sc.n_cal, "theta")
+    if theta.ndim != 1:
+        raise ShapeError(f"theta must have shape ({sc.n_obj + sc.n_cal},), got {theta.shape}")
+    check_rng(rng)
+    size = check_integer(size, "size", minimum=1)
     I, b, _ = sc.cov0_blocks.shape
     Lb = np.linalg.cholesky(sc.cov0_blocks)
     e = np.einsum("ijk,sik->sij", Lb, rng.standard_normal((size, I, b))).reshape(size, sc.n)
@@ -1329,6 +1443,10 @@ def fit_model_a_sparse(sc, y):
     info : dict
         ``nnz_N``, ``nnz_L``, ``bytes`` (storage of N_0 and L), ``seconds``.
     """
+    _check_problem(sc)
+    y = check_vectors(y, sc.n, "y")
+    if y.ndim != 1:
+        raise ShapeError(f"y must have shape ({sc.n},), got {y.shape}")
     t0 = perf_counter()
     N = sc.normal_matrix()
     rhs = sc.X.T @ (sc.W0 @ y)
@@ -1349,14 +1467,17 @@ def fit_model_c_dense(sc, y):
     Returns ``theta``, the dense ``D(theta | C) = (X^T Sigma^-1 X)^-1`` and an info dict with
     ``bytes`` (storage of the dense Sigma) and ``seconds``.
     """
+    _check_problem(sc)
+    y = check_vectors(y, sc.n, "y")
+    if y.ndim != 1:
+        raise ShapeError(f"y must have shape ({sc.n},), got {y.shape}")
     t0 = perf_counter()
     S = sc.cov_full()
     Lc = np.linalg.cholesky(S)
     X = sc.X.toarray()
     A = np.linalg.solve(Lc, X)
     b = np.linalg.solve(Lc, y)
-    N = A.T @ A
-    cov = np.linalg.inv(N)
+    cov = _inv_spd(_sym(A.T @ A))
     theta = cov @ (A.T @ b)
     seconds = perf_counter() - t0
     return theta, _sym(cov), {"bytes": 8 * S.size, "seconds": seconds}
@@ -1365,6 +1486,10 @@ def fit_model_c_dense(sc, y):
 # --------------------------------------------------------------------------------------------
 # Appendix 2.7: covariance matrices reproducing a given mean and variance of two values
 # --------------------------------------------------------------------------------------------
+
+
+def _not_scalar(name):
+    raise ShapeError(f"{name} must be a scalar")
 
 
 def two_mean_special_solution(l1, l2, x, v, k):
@@ -1382,13 +1507,24 @@ def two_mean_special_solution(l1, l2, x, v, k):
     CovarianceError
         If the resulting matrix is not a covariance (``sigma2 <= 0`` or ``|rho| >= 1``): ``k``
         is outside its admissible range, e.g. (0.5, 1) for the case (2.83)/(2.84).
+    InvalidValueError, NonFiniteError, ArgumentTypeError
+        Non-finite or non-scalar data, ``v <= 0`` or ``k <= 0``.
     """
+    l1, l2, x = (float(check_finite(a, nm)) if np.ndim(a) == 0 else _not_scalar(nm)
+                 for a, nm in ((l1, "l1"), (l2, "l2"), (x, "x")))
+    v = check_positive(v, "v")
+    k = check_positive(k, "k")
+    if np.ndim(v) or np.ndim(k):
+        raise ShapeError("v and k must be scalars")
+    if l1 == l2:
+        raise DegenerateGeometryError("l1 = l2: every weighting returns the same mean")
+    scale = abs(l1) + abs(l2) + 2 * abs(x)
+    if abs(l1 + l2 - 2 * x) <= 1e-12 * scale:
+        raise DegenerateGeometryError("rho of (2.81) is undetermined (l1 + l2 = 2 x)")
     den = k * (l1 + l2 - 2 * x)
-    if abs(den) < 1e-300 or k <= 0:
-        raise DegenerateGeometryError("rho of (2.81) is undetermined (l1 + l2 = 2 x or k <= 0)")
     rho = (l2 - x + k**2 * (l1 - x)) / den
     sden = k**2 * (l1 - x) ** 2 - (l2 - x) ** 2
-    if abs(sden) < 1e-300:
+    if abs(sden) <= 1e-12 * (k**2 * (l1 - x) ** 2 + (l2 - x) ** 2):
         raise CovarianceError("sigma^2 of (2.79) is infinite for this k")
     sigma2 = v * (l1 - l2) * (l1 + l2 - 2 * x) / sden
     if not (sigma2 > 0 and abs(rho) < 1):
@@ -1412,9 +1548,15 @@ def generalized_mean_covariance(x, y, theta, v, f):
     DegenerateGeometryError
         If ``y`` lies on the line (``r = 0``) or ``x`` and ``r`` are parallel.
     """
-    x = check_vectors(x, 2, "x").ravel()
-    y = check_vectors(y, 2, "y").ravel()
-    f = np.asarray(f, dtype=float)
+    x = check_vectors(x, 2, "x")
+    y = check_vectors(y, 2, "y")
+    if x.ndim != 1 or y.ndim != 1:
+        raise ShapeError(f"x and y must have shape (2,), got {x.shape} and {y.shape}")
+    if np.ndim(theta) or np.ndim(v):
+        raise ShapeError("theta and v must be scalars")
+    theta = float(check_finite(theta, "theta"))
+    v = check_positive(v, "v")
+    f = np.asarray(check_positive(f, "f"))
     r = x * theta - y
     rr, xx = r @ r, x @ x
     if rr <= 1e-300 * max(xx, 1.0) or abs(x @ r) ** 2 >= (1 - 1e-12) * rr * xx:
