@@ -13,6 +13,7 @@ from pcvnotes import (
     DegenerateGeometryError,
     InsufficientDataError,
     InvalidValueError,
+    NonFiniteError,
     ShapeError,
     SingularMatrixError,
     rao,
@@ -369,3 +370,104 @@ def test_ldl_factor_reconstructs():
     np.testing.assert_allclose(Lu @ np.diag(d) @ Lu.T, N.toarray()[perm][:, perm],
                                rtol=1e-12, atol=1e-12 * abs(N).max())
     assert np.all(d > 0)
+
+
+# ----- added for issues 10, 11, 15 ----------------------------------------------------------
+
+
+def test_model_b_is_gls_of_the_fusion_model(scan):
+    """Model B (2.32)-(2.36) from its sparse normal equations equals plain GLS of (y, c_a) with
+    the block-diagonal covariance (2.33): checks M_0 and its right-hand side W_ca c_a."""
+    sc, theta = scan
+    rng = np.random.default_rng(24)
+    y, c_a = rao.sample_scan(sc, theta, rng, 2, joint=False)
+    c_a = c_a * 5.0                                # a prior far from zero weighs in clearly
+    res = rao.estimate_model(sc, y, "B", c_a=c_a)
+    XD, covB, _ = rao.fusion_model(sc)
+    for k in range(2):
+        gm = gauss_markov(XD, np.concatenate([y[k], c_a[k]]), covB)
+        np.testing.assert_allclose(res.theta[k], gm.x, rtol=1e-9, atol=1e-9)
+        np.testing.assert_allclose(res.cov_theta, gm.cov_x, rtol=1e-8, atol=1e-12)
+
+
+@given(st.integers(0, 2**32 - 1), st.integers(3, 6), st.floats(0.0, 0.6),
+       st.floats(0.05, 3.0))
+@settings(max_examples=12, deadline=None)
+def test_loewner_orders_on_random_scans(seed, knots, rho_block, cal_scale):
+    """(2.67)-(2.70) on scans of random size, correlation and prior precision."""
+    rng = np.random.default_rng(seed)
+    sc, _ = rao.laser_scan_problem(rng, 12 * knots * knots, knots, rho_block=rho_block,
+                                   cal_std=tuple(cal_scale * np.array([0.5, 0.3, 0.2])))
+    T = rao.table_covariances(sc)
+    Y = sc.n_obj
+    tol = 1e-9 * np.abs(T["C"]).max()
+    assert rao.loewner_eigenvalues(T["A"], T["B"]).min() > -tol
+    assert rao.loewner_eigenvalues(T["C"], T["A"]).min() > -tol
+    assert rao.loewner_eigenvalues(T["B"][:Y, :Y], T["D"][:Y, :Y]).min() > -tol
+    assert rao.loewner_eigenvalues(T["A"][:Y, :Y], T["B"][:Y, :Y]).min() > -tol
+    np.testing.assert_allclose(T["A"][:Y, :Y], T["C"][:Y, :Y], atol=tol)
+    # the orderings are strict somewhere: the prior adds information
+    assert rao.loewner_eigenvalues(T["A"], T["B"]).max() > 1e3 * tol
+
+
+def test_partial_calibration(scan):
+    """(2.39): corrected observations, c = c_a2 + Delta c; the sandwich covariance for an
+    uncertain c_a1 differs from N_0^-1 exactly by H Sigma H^T."""
+    sc, theta = scan
+    rng = np.random.default_rng(25)
+    C1 = rng.standard_normal((sc.n, 2))
+    y = rng.standard_normal((3, sc.n)) + sc.X @ theta
+    c_a1, c_a2 = rng.standard_normal((3, 2)), rng.standard_normal((3, sc.n_cal))
+    res = rao.partial_calibration(sc, y, C1, c_a1, c_a2)
+    for k in range(3):
+        gm = gauss_markov(sc.X.toarray(), y[k] + C1 @ c_a1[k], sc.cov0.toarray())
+        np.testing.assert_allclose(res.theta[k, :sc.n_obj], gm.x[:sc.n_obj], rtol=1e-9,
+                                   atol=1e-9)
+        np.testing.assert_allclose(res.theta[k, sc.n_obj:], gm.x[sc.n_obj:] + c_a2[k],
+                                   rtol=1e-9, atol=1e-9)
+    S1 = np.diag([0.3, 0.2]) ** 2
+    cov1 = rao.partial_calibration(sc, y, C1, c_a1, c_a2, cov_ca1=S1).cov_theta
+    X, W0 = sc.X.toarray(), sc.W0.toarray()
+    H = np.linalg.solve(X.T @ W0 @ X, X.T @ W0)
+    np.testing.assert_allclose(cov1, H @ (sc.cov0.toarray() + C1 @ S1 @ C1.T) @ H.T,
+                               rtol=1e-8, atol=1e-12)
+
+
+def test_selected_inverse_orderings_and_grid():
+    m = 15
+    T = sps.diags([-np.ones(m - 1), 2 * np.ones(m), -np.ones(m - 1)], [-1, 0, 1])
+    N = (sps.kron(T, sps.identity(m)) + sps.kron(sps.identity(m), T)
+         + 0.1 * sps.identity(m * m)).tocsc()
+    D = np.linalg.inv(N.toarray())
+    c = N.tocoo()
+    for ordering in ("auto", "mmd", "natural"):
+        Z, info = rao.selected_inverse(N, return_info=True, ordering=ordering)
+        np.testing.assert_allclose(Z.toarray()[c.row, c.col], D[c.row, c.col], rtol=1e-11)
+        assert info["stored"] >= info["nnz_L"] + m * m
+    perm, L, d = rao.ldl_factor(N, ordering="mmd")
+    Lu = L.toarray() + np.eye(m * m)
+    np.testing.assert_allclose((Lu * d) @ Lu.T, N.toarray()[perm][:, perm], atol=1e-12)
+    with pytest.raises(InvalidValueError):
+        rao.selected_inverse(N, ordering="metis")
+    # the caller's matrix is not modified
+    before = N.copy()
+    rao.selected_inverse(N)
+    assert (N != before).nnz == 0
+
+
+def test_issue11_defects():
+    rng = np.random.default_rng(26)
+    X = rng.standard_normal((6, 3))
+    X[:, 2] = X[:, 0] + X[:, 1]                       # rank deficient
+    with pytest.raises(SingularMatrixError):
+        rao.rao_parameter_covariance(X, np.eye(6))
+    with pytest.raises(DegenerateGeometryError):
+        rao.conjugate_point(np.eye(2), np.zeros(2))
+    with pytest.raises(NonFiniteError):
+        rao.equicorrelated_mean_variance(np.nan, 0.1, 3)
+    with pytest.raises(InvalidValueError):
+        rao.equicorrelated_mean_variance(-2.0, 0.1, 3)
+    # the conjugate point depends only on the direction of x, not its length
+    cov = np.array([[2.0, 0.7], [0.7, 0.5]])
+    np.testing.assert_allclose(rao.conjugate_point(cov, [1e-200, 4e-201]),
+                               rao.conjugate_point(cov, [1.0, 0.4]), rtol=1e-12)

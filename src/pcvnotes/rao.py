@@ -70,6 +70,7 @@ __all__ = [
     "laser_scan_problem",
     "sample_scan",
     "estimate_model",
+    "partial_calibration",
     "fusion_model",
     "table_covariances",
     "loewner_eigenvalues",
@@ -1228,6 +1229,58 @@ def estimate_model(sc, y, model, c_a=None):
         lb = np.concatenate([y, np.broadcast_to(c_a, y.shape[:-1] + (sc.n_cal,))], axis=-1)
         theta, cov = _gls_dense(XD, lb, covD)
         return SelfCalibrationResult(model, theta, cov)
+
+
+def partial_calibration(sc, y, C1, c_a1, c_a2, cov_ca1=None):
+    """Self-calibration with partly fixed calibration values, note Remark 2 of Sect. 2.4.3,
+    (2.37)-(2.39), book {ref}`rao-sec-partial`.
+
+    The observations carry the effect ``C1 c_a1 + C2 c_a2`` (2.37) of two groups of calibration
+    values; ``c_a1`` are fixed values used only to correct the observations, and ``C2 = C`` of
+    the problem, so (2.38) becomes (2.39): ``(y + C1 c_a1) + v = B y_obj + C (c - c_a2)``.
+    The sparse model A estimates ``(y_obj, Delta c)`` from the corrected observations, and
+    ``c = c_a2 + Delta c``.
+
+    Parameters
+    ----------
+    sc : SelfCalibration
+    y : ndarray (..., n)
+        Observations (leading axes are batch axes).
+    C1 : ndarray (n, C1)
+        Effect of the fixed calibration values on the observations.
+    c_a1 : ndarray (..., C1)
+        The fixed values.
+    c_a2 : ndarray (..., C)
+        Prior values of the estimated calibration parameters.
+    cov_ca1 : ndarray (C1, C1), optional
+        Covariance of the error of ``c_a1``. The fixed values then add ``C1 Sigma C1^T`` to the
+        covariance of the observations, which is *not* of Rao's form (2.7) unless ``C1`` lies in
+        the column space of ``X``; the returned covariance is the sandwich of model A's
+        estimator with it. Without it, model A's ``N_0^-1`` (2.31).
+
+    Returns
+    -------
+    SelfCalibrationResult
+        ``theta = (y_obj, c)`` and its covariance (model ``"A2"``).
+    """
+    _check_problem(sc)
+    y = check_vectors(y, sc.n, "y")
+    C1 = check_matrices(C1, (sc.n, None), "C1")
+    if C1.ndim != 2:
+        raise ShapeError(f"C1 must be ({sc.n}, C1), got {C1.shape}")
+    c_a1 = check_vectors(c_a1, C1.shape[1], "c_a1")
+    c_a2 = check_vectors(c_a2, sc.n_cal, "c_a2")
+    check_batch(y=(y, 1), c_a1=(c_a1, 1), c_a2=(c_a2, 1))
+    corrected = y + c_a1 @ C1.T                                                  # (2.39)
+    res = estimate_model(sc, corrected, "A")
+    theta = np.concatenate([res.theta[..., :sc.n_obj],
+                            res.theta[..., sc.n_obj:] + c_a2], axis=-1)           # c = c_a2 + dc
+    cov = res.cov_theta
+    if cov_ca1 is not None:
+        cov_ca1 = check_covariance(cov_ca1, C1.shape[1], "cov_ca1")
+        H = cov @ (sc.X.T @ (sc.W0 @ C1))                                         # (U, C1)
+        cov = _sym(cov + H @ cov_ca1 @ H.T)
+    return SelfCalibrationResult("A2", theta, cov)
 
 
 def table_covariances(sc):
