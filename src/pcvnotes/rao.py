@@ -597,8 +597,9 @@ def _tri_inverse(B, w, Li):
 
 
 @njit(cache=True, fastmath=_FM)
-def _factor(vals, sstart, snode, rptr, rind, lptr):
-    """Right-looking supernodal Cholesky in place; returns 0 or (1 + column) of a bad pivot."""
+def _factor(vals, sstart, snode, rptr, rind, lptr, bad):
+    """Right-looking supernodal Cholesky in place; returns 0, or 1 + the column of a pivot that
+    is not positive (its value in ``bad[0]``)."""
     ns = sstart.size - 1
     maxr = 0
     maxw = 0
@@ -619,6 +620,7 @@ def _factor(vals, sstart, snode, rptr, rind, lptr):
             for j in range(k):
                 d -= B[k, j] * B[k, j]
             if not d > 0.0:
+                bad[0] = d
                 return f + k + 1
             d = np.sqrt(d)
             B[k, k] = d
@@ -894,10 +896,15 @@ def _cholesky(N, ordering):
     sym = _analyse(N, ordering)
     vals = _scatter_input(N.indptr, N.indices, N.data, sym.perm, sym.iperm, sym.sstart,
                           sym.snode, sym.rptr, sym.rind, sym.lptr)
-    bad = _factor(vals, sym.sstart, sym.snode, sym.rptr, sym.rind, sym.lptr)
+    pivot = np.zeros(1)
+    bad = _factor(vals, sym.sstart, sym.snode, sym.rptr, sym.rind, sym.lptr, pivot)
     if bad:
-        raise CovarianceError(f"N is not positive definite (pivot {bad - 1} of the ordered "
-                              "matrix is not positive)")
+        j = bad - 1
+        if abs(pivot[0]) * MAX_CONDITION <= N[sym.perm[j], sym.perm[j]]:
+            raise SingularMatrixError(f"N is numerically singular (pivot {j} of the ordered "
+                                      f"matrix vanishes to rounding: {pivot[0]:.2g})")
+        raise CovarianceError(f"N is not positive definite (pivot {j} of the ordered matrix is "
+                              f"{pivot[0]:.3g})")
     # scale-free singularity test: the pivot over the diagonal entry is the fraction of the
     # variable's weight not explained by the variables ordered before it
     piv = _diagonal_of_factor(sym.sstart, sym.lptr, vals) ** 2
