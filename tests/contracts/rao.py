@@ -13,8 +13,8 @@ from pcvnotes import (
     NonFiniteError,
     ShapeError,
     SingularMatrixError,
+    rao,
 )
-from pcvnotes import rao
 
 
 def _X(n=7, u=2, seed=0):
@@ -106,8 +106,7 @@ def _scaled_conjugate(fn):
 def _shifted_two_mean(fn):
     s2, rho, _ = fn(1.0, 0.0, -1.0, 0.3, 0.7)
     for shift, scale in ((1e7, 1.0), (0.0, 1e-6), (0.0, 1e6)):
-        t = lambda a: scale * a + shift  # noqa: E731
-        s2b, rhob, _ = fn(t(1.0), t(0.0), t(-1.0), 0.3 * scale**2, 0.7)
+        s2b, rhob, _ = fn(scale * 1.0 + shift, shift, scale * -1.0 + shift, 0.3 * scale**2, 0.7)
         assert np.isclose(rhob, rho, rtol=1e-6) and np.isclose(s2b / scale**2, s2, rtol=1e-6)
 
 
