@@ -25,13 +25,35 @@ import scipy.sparse as sps
 import scipy.sparse.linalg as spla
 
 from .errors import (
+    ArgumentTypeError,
     CovarianceError,
     DegenerateGeometryError,
     InsufficientDataError,
+    InvalidValueError,
+    NonFiniteError,
     ShapeError,
     SingularMatrixError,
 )
-from .validation import check_covariance, check_finite, check_matrices, check_vectors
+from .validation import (
+    MAX_CONDITION,
+    check_batch,
+    check_covariance,
+    check_finite,
+    check_integer,
+    check_matrices,
+    check_option,
+    check_positive,
+    check_rng,
+    check_vectors,
+)
+
+try:
+    from numba import njit
+except ImportError:  # pragma: no cover - numba is in environment.txt; without it, plain Python
+    def njit(*args, **kwargs):
+        if args and callable(args[0]):
+            return args[0]
+        return lambda f: f
 
 __all__ = [
     "rao_covariance",
@@ -48,6 +70,7 @@ __all__ = [
     "laser_scan_problem",
     "sample_scan",
     "estimate_model",
+    "partial_calibration",
     "fusion_model",
     "table_covariances",
     "loewner_eigenvalues",
@@ -60,6 +83,37 @@ __all__ = [
 
 def _sym(a):
     return 0.5 * (a + np.swapaxes(a, -1, -2))
+
+
+def _inv_spd(N, name="normal matrix"):
+    """Inverse of a symmetric positive definite matrix, refusing numerically singular ones by a
+    scale-free criterion: the Cholesky pivots of the diagonally equilibrated matrix (each the
+    fraction of a variable's weight not explained by the ones before it) must exceed
+    ``1 / MAX_CONDITION``."""
+    d = np.diagonal(N, axis1=-2, axis2=-1)
+    if np.any(~(d > 0)):
+        raise SingularMatrixError(f"{name} is singular (a diagonal entry is {np.min(d):.3g})")
+    s = 1.0 / np.sqrt(d)
+    Ns = N * s[..., :, None] * s[..., None, :]
+    try:
+        Lc = np.linalg.cholesky(Ns)
+    except np.linalg.LinAlgError:
+        raise SingularMatrixError(f"{name} is singular or not positive definite") from None
+    piv = np.diagonal(Lc, axis1=-2, axis2=-1) ** 2
+    if np.any(piv * MAX_CONDITION < 1):
+        raise SingularMatrixError(f"{name} is numerically singular (smallest relative pivot "
+                                  f"{np.min(piv):.2g}, bound 1/{MAX_CONDITION:.0e}): the "
+                                  "unknowns are not determined")
+    Li = np.linalg.inv(Lc)
+    inv = np.swapaxes(Li, -1, -2) @ Li
+    return _sym(inv * s[..., :, None] * s[..., None, :])
+
+
+def _check_symmetric(a, name, rtol=1e-9):
+    scale = np.abs(a).max(initial=0.0)
+    if np.abs(a - np.swapaxes(a, -1, -2)).max(initial=0.0) > rtol * scale:
+        raise CovarianceError(f"{name} must be symmetric")
+    return a
 
 
 # --------------------------------------------------------------------------------------------
@@ -93,21 +147,22 @@ def rao_covariance(X, cov0, gamma=None, Z=None, theta=None, check=True, rtol=1e-
     ShapeError, CovarianceError
         Also if ``Z^T X != 0`` while ``check`` is on, or if Sigma is not positive definite.
     """
-    X = check_matrices(X, (None, None), "X")
+    X = _check_design(X)
     n, u = X.shape
     cov0 = check_covariance(cov0, n, "cov0")
     out = cov0.copy()
     if gamma is not None:
-        gamma = check_matrices(gamma, (u, u), "gamma")
-        if not np.allclose(gamma, gamma.T, rtol=rtol, atol=0):
-            raise CovarianceError("gamma must be symmetric")
+        gamma = _check_symmetric(check_matrices(gamma, (u, u), "gamma"), "gamma", rtol)
+        if gamma.ndim != 2:
+            raise ShapeError(f"gamma must be ({u}, {u}), got {gamma.shape}")
         out = out + X @ gamma @ X.T
     if Z is not None:
         Z = check_matrices(Z, (n, None), "Z")
+        if Z.ndim != 2:
+            raise ShapeError(f"Z must be ({n}, m), got {Z.shape}")
         m = Z.shape[1]
         theta = np.eye(m) if theta is None else check_matrices(theta, (m, m), "theta")
-        if not np.allclose(theta, theta.T, rtol=rtol, atol=0):
-            raise CovarianceError("theta must be symmetric")
+        theta = _check_symmetric(theta, "theta", rtol)
         if check:
             zx = np.abs(Z.T @ X).max()
             scale = np.abs(Z).max() * np.abs(X).max() * n
@@ -123,15 +178,37 @@ def rao_parameter_covariance(X, cov0, gamma=None):
 
     ``(X^T Sigma^-1 X)^-1 = (X^T Sigma_0^-1 X)^-1 + Gamma``: the ``Theta`` term of (2.7) does not
     enter, the ``Gamma`` term adds itself. This is the closed form of note (2.9) under (2.7).
+
+    Raises
+    ------
+    ShapeError, NonFiniteError, ArgumentTypeError
+        Shapes that do not fit, NaN/inf, complex input.
+    SingularMatrixError
+        If ``X`` does not have full column rank (``N_0`` numerically singular).
+    CovarianceError
+        If ``cov0`` is not a covariance, ``gamma`` is not symmetric, or the result is not
+        positive definite.
     """
-    X = check_matrices(X, (None, None), "X")
+    X = _check_design(X)
     n, u = X.shape
     cov0 = check_covariance(cov0, n, "cov0")
     N0 = X.T @ np.linalg.solve(cov0, X)
-    out = np.linalg.inv(N0)
+    out = _inv_spd(_sym(N0), "N_0 = X^T Sigma_0^-1 X")
     if gamma is not None:
-        out = out + check_matrices(gamma, (u, u), "gamma")
-    return _sym(out)
+        gamma = _check_symmetric(check_matrices(gamma, (u, u), "gamma"), "gamma")
+        if gamma.ndim != 2:
+            raise ShapeError(f"gamma must be ({u}, {u}), got {gamma.shape}")
+        out = out + gamma
+    return check_covariance(_sym(out), u, "N_0^-1 + Gamma")
+
+
+def _check_design(X):
+    X = check_matrices(X, (None, None), "X")
+    if X.ndim != 2:
+        raise ShapeError(f"X must be a design matrix (N, U), got shape {X.shape}")
+    if X.shape[0] < X.shape[1] or X.shape[1] == 0:
+        raise InsufficientDataError(f"X has {X.shape[0]} rows for {X.shape[1]} unknowns")
+    return X
 
 
 def equicorrelated_mean_variance(sigma, rho, n):
@@ -148,15 +225,19 @@ def equicorrelated_mean_variance(sigma, rho, n):
         there; positive definite only in the open interval).
     InsufficientDataError
         If ``n < 1``.
+    InvalidValueError, NonFiniteError, ArgumentTypeError
+        If ``sigma`` is not positive and finite, or ``n`` not an integer.
     """
-    rho = np.asarray(rho, dtype=float)
-    sigma = np.asarray(sigma, dtype=float)
+    sigma = check_positive(sigma, "sigma")
+    rho = check_finite(rho, "rho")
+    n = check_integer(n, "n")
     if n < 1:
-        raise InsufficientDataError("need at least one value")
+        raise InsufficientDataError(f"need at least one value, got n = {n}")
+    check_batch(sigma=(sigma, 0), rho=(rho, 0))
     lo = -1.0 / (n - 1) if n > 1 else -np.inf
     if np.any(rho < lo - 1e-15) or np.any(rho > 1 + 1e-15):
         raise CovarianceError(f"rho must lie in [-1/(n-1), 1] = [{lo:.4g}, 1] for n = {n}")
-    return (1 + rho * (n - 1)) * sigma**2 / n
+    return (1 + rho * (n - 1)) * np.square(sigma) / n
 
 
 def conjugate_point(cov, x):
@@ -165,9 +246,18 @@ def conjugate_point(cov, x):
 
     Its direction ``u = Sigma x_perp`` is conjugate to ``x``: ``x^T Sigma^-1 u = 0``, the
     condition the residual of the weighted least squares fit satisfies. Batched over ``(..., 2)``.
+
+    Raises
+    ------
+    DegenerateGeometryError
+        If ``x`` is the zero vector (it has no direction).
     """
     cov = check_covariance(cov, 2, "cov")
-    x = check_finite(x, "x")
+    x = check_vectors(x, 2, "x")
+    check_batch(cov=(cov, 2), x=(x, 1))
+    if np.any(np.all(x == 0, axis=-1)):
+        raise DegenerateGeometryError("x must not be the zero vector: it has no direction")
+    x = x / np.abs(x).max(axis=-1, keepdims=True)   # scale-free: only the direction counts
     xp = np.stack([-x[..., 1], x[..., 0]], -1)
     u = (cov @ xp[..., None])[..., 0]
     w = np.einsum("...i,...i->...", u, np.linalg.solve(cov, u[..., None])[..., 0])
@@ -182,14 +272,18 @@ def weight_change_first_order(X, W, dW, l):
     The note prints the correction with a minus sign for the same ``e``; book
     {ref}`rao-sec-koch` shows that the plus sign is right. Returns ``(theta(W), approximation)``.
     """
-    X = check_matrices(X, (None, None), "X")
-    W = check_matrices(W, X.shape[:1] * 2, "W")
-    dW = check_matrices(dW, X.shape[:1] * 2, "dW")
-    l = check_finite(l, "l")
-    N = X.T @ W @ X
-    theta = np.linalg.solve(N, X.T @ W @ l)
+    X = _check_design(X)
+    W = check_covariance(W, X.shape[0], "W")
+    dW = _check_symmetric(check_matrices(dW, X.shape[:1] * 2, "dW"), "dW")
+    if dW.ndim != 2:
+        raise ShapeError(f"dW must be ({X.shape[0]}, {X.shape[0]}), got {dW.shape}")
+    l = check_vectors(l, X.shape[0], "l")
+    if l.ndim != 1:
+        raise ShapeError(f"l must have shape ({X.shape[0]},), got {l.shape}")
+    Ninv = _inv_spd(_sym(X.T @ W @ X))
+    theta = Ninv @ (X.T @ W @ l)
     e = l - X @ theta
-    return theta, theta + np.linalg.solve(N, X.T @ dW @ e)
+    return theta, theta + Ninv @ (X.T @ dW @ e)
 
 
 # --------------------------------------------------------------------------------------------
@@ -197,118 +291,706 @@ def weight_change_first_order(X, W, dW, l):
 # --------------------------------------------------------------------------------------------
 
 
-def _check_sparse_spd(N):
+# numba kernels of the supernodal factorization and selected inverse (cached on disk)
+
+_FM = {"reassoc", "contract", "nsz"}  # vectorized sums; NaN and inf keep their meaning
+
+
+@njit(cache=True)
+def _etree(indptr, indices, perm, iperm):
+    """Elimination tree of P A P^T (Liu's algorithm with path compression).
+
+    ``perm[k]`` is the original index of new index k, ``iperm`` its inverse."""
+    n = perm.size
+    parent = np.full(n, -1, np.int64)
+    ancestor = np.full(n, -1, np.int64)
+    for k in range(n):
+        j = perm[k]
+        for p in range(indptr[j], indptr[j + 1]):
+            i = iperm[indices[p]]
+            while i != -1 and i < k:
+                nxt = ancestor[i]
+                ancestor[i] = k
+                if nxt == -1:
+                    parent[i] = k
+                i = nxt
+    return parent
+
+
+@njit(cache=True)
+def _postorder(parent):
+    n = parent.size
+    head = np.full(n, -1, np.int64)
+    nxt = np.full(n, -1, np.int64)
+    for j in range(n - 1, -1, -1):
+        if parent[j] != -1:
+            nxt[j] = head[parent[j]]
+            head[parent[j]] = j
+    post = np.empty(n, np.int64)
+    stack = np.empty(n, np.int64)
+    k = 0
+    for r in range(n):
+        if parent[r] != -1:
+            continue
+        top = 0
+        stack[0] = r
+        while top >= 0:
+            p = stack[top]
+            c = head[p]
+            if c == -1:
+                top -= 1
+                post[k] = p
+                k += 1
+            else:
+                head[p] = nxt[c]
+                top += 1
+                stack[top] = c
+    return post
+
+
+@njit(cache=True)
+def _colcounts(indptr, indices, perm, iperm, parent):
+    """Column counts of L (diagonal included) for a postordered P A P^T (Gilbert, Ng & Peyton;
+    the symmetric case of CSparse's cs_counts)."""
+    n = parent.size
+    first = np.full(n, -1, np.int64)
+    maxfirst = np.full(n, -1, np.int64)
+    prevleaf = np.full(n, -1, np.int64)
+    ancestor = np.arange(n)
+    delta = np.zeros(n, np.int64)
+    for k in range(n):
+        j = k
+        delta[j] = 1 if first[j] == -1 else 0
+        while j != -1 and first[j] == -1:
+            first[j] = k
+            j = parent[j]
+    for j in range(n):
+        if parent[j] != -1:
+            delta[parent[j]] -= 1
+        oj = perm[j]
+        for p in range(indptr[oj], indptr[oj + 1]):
+            i = iperm[indices[p]]
+            if i <= j or first[j] <= maxfirst[i]:
+                continue
+            maxfirst[i] = first[j]
+            jprev = prevleaf[i]
+            prevleaf[i] = j
+            delta[j] += 1
+            if jprev != -1:
+                q = jprev
+                while q != ancestor[q]:
+                    q = ancestor[q]
+                s = jprev
+                while s != q:
+                    sp = ancestor[s]
+                    ancestor[s] = q
+                    s = sp
+                delta[q] -= 1
+        if parent[j] != -1:
+            ancestor[j] = parent[j]
+    for j in range(n):
+        if parent[j] != -1:
+            delta[parent[j]] += delta[j]
+    return delta
+
+
+@njit(cache=True)
+def _supernodes(parent, counts):
+    """Fundamental supernodes of a postordered etree, then relaxed amalgamation (CHOLMOD's
+    rule): a supernode is merged into its parent when the two are contiguous and the merged
+    block stays narrow or adds few explicit zeros."""
+    n = parent.size
+    nchild = np.zeros(n, np.int64)
+    for j in range(n):
+        if parent[j] != -1:
+            nchild[parent[j]] += 1
+    start = np.empty(n + 1, np.int64)
+    ns = 0
+    for j in range(n):
+        if (j == 0 or parent[j - 1] != j or counts[j - 1] != counts[j] + 1
+                or nchild[j] != 1):
+            start[ns] = j
+            ns += 1
+    start[ns] = n
+    snode = np.empty(n, np.int64)
+    for s in range(ns):
+        for j in range(start[s], start[s + 1]):
+            snode[j] = s
+    width = np.empty(ns, np.int64)
+    rows = np.empty(ns, np.int64)
+    zeros = np.zeros(ns, np.int64)
+    sparent = np.full(ns, -1, np.int64)
+    for s in range(ns):
+        width[s] = start[s + 1] - start[s]
+        rows[s] = counts[start[s]]
+        p = parent[start[s + 1] - 1]
+        if p != -1:
+            sparent[s] = snode[p]
+    keep = np.ones(ns, np.bool_)
+    for s in range(ns - 1):
+        t = s + 1
+        if sparent[s] != t:
+            continue
+        ws, wt = width[s], width[t]
+        new_rows = ws + rows[t]
+        stored_s = ws * new_rows - ws * (ws - 1) // 2
+        stored_t = wt * rows[t] - wt * (wt - 1) // 2
+        add = zeros[s] + zeros[t] + stored_s - (ws * rows[s] - ws * (ws - 1) // 2)
+        w = ws + wt
+        frac = add / (stored_s + stored_t)
+        if w <= 4 or (w <= 16 and frac < 0.8) or (w <= 48 and frac < 0.1) or frac < 0.05:
+            keep[s] = False
+            width[t] = w
+            rows[t] = new_rows
+            zeros[t] = add
+            start[t] = start[s]
+    out = np.empty(ns + 1, np.int64)
+    m = 0
+    for s in range(ns):
+        if keep[s]:
+            out[m] = start[s]
+            m += 1
+    out[m] = n
+    return out[:m + 1]
+
+
+@njit(cache=True)
+def _symbolic(indptr, indices, perm, iperm, parent, sstart):
+    """Row structures R_s (sorted, starting with the supernode's own columns)."""
+    n = parent.size
+    ns = sstart.size - 1
+    snode = np.empty(n, np.int64)
+    for s in range(ns):
+        for j in range(sstart[s], sstart[s + 1]):
+            snode[j] = s
+    sparent = np.full(ns, -1, np.int64)
+    for s in range(ns):
+        p = parent[sstart[s + 1] - 1]
+        if p != -1:
+            sparent[s] = snode[p]
+    # children lists
+    head = np.full(ns, -1, np.int64)
+    nxt = np.full(ns, -1, np.int64)
+    for s in range(ns - 1, -1, -1):
+        if sparent[s] != -1:
+            nxt[s] = head[sparent[s]]
+            head[sparent[s]] = s
+    mark = np.full(n, -1, np.int64)
+    rptr = np.zeros(ns + 1, np.int64)
+    cap = 4 * (n + 1)
+    rind = np.empty(cap, np.int64)
+    tmp = np.empty(n, np.int64)
+    for s in range(ns):
+        f, l = sstart[s], sstart[s + 1]
+        m = 0
+        for j in range(f, l):
+            mark[j] = s
+            tmp[m] = j
+            m += 1
+        for j in range(f, l):
+            oj = perm[j]
+            for p in range(indptr[oj], indptr[oj + 1]):
+                i = iperm[indices[p]]
+                if i >= l and mark[i] != s:
+                    mark[i] = s
+                    tmp[m] = i
+                    m += 1
+        c = head[s]
+        while c != -1:
+            for p in range(rptr[c], rptr[c + 1]):
+                i = rind[p]
+                if i >= l and mark[i] != s:
+                    mark[i] = s
+                    tmp[m] = i
+                    m += 1
+            c = nxt[c]
+        if rptr[s] + m > cap:
+            cap = max(2 * cap, rptr[s] + m)
+            new = np.empty(cap, np.int64)
+            new[:rptr[s]] = rind[:rptr[s]]
+            rind = new
+        rind[rptr[s]:rptr[s] + m] = np.sort(tmp[:m])
+        rptr[s + 1] = rptr[s] + m
+    return snode, sparent, rptr, rind[:rptr[ns]].copy()
+
+
+@njit(cache=True)
+def _block_offsets(sstart, rptr):
+    ns = sstart.size - 1
+    lptr = np.zeros(ns + 1, np.int64)
+    for s in range(ns):
+        lptr[s + 1] = lptr[s] + (rptr[s + 1] - rptr[s]) * (sstart[s + 1] - sstart[s])
+    return lptr
+
+
+@njit(cache=True)
+def _find(rind, a, b, x):
+    """Position of x in the sorted rind[a:b] (binary search), or -1."""
+    lo, hi = a, b
+    while lo < hi:
+        mid = (lo + hi) // 2
+        if rind[mid] < x:
+            lo = mid + 1
+        else:
+            hi = mid
+    if lo < b and rind[lo] == x:
+        return lo - a
+    return -1
+
+
+@njit(cache=True)
+def _scatter_input(indptr, indices, data, perm, iperm, sstart, snode, rptr, rind, lptr):
+    """The lower triangle of P A P^T into the supernodal blocks (a position map per supernode)."""
+    vals = np.zeros(lptr[-1])
+    n = perm.size
+    pos = np.empty(n, np.int64)
+    for s in range(sstart.size - 1):
+        f, l = sstart[s], sstart[s + 1]
+        w = l - f
+        for q in range(rptr[s], rptr[s + 1]):
+            pos[rind[q]] = q - rptr[s]
+        for j in range(f, l):
+            oj = perm[j]
+            for p in range(indptr[oj], indptr[oj + 1]):
+                i = iperm[indices[p]]
+                if i >= j:
+                    vals[lptr[s] + pos[i] * w + (j - f)] += data[p]
+    return vals
+
+
+@njit(cache=True)
+def _relpos(rind, rs, r, q1, rt0, rt1, rel):
+    """rel[q] = position in R_t (rind[rt0:rt1]) of rind[rs + q], for q = q1, ..., r - 1."""
+    p = rt0 + rind[rs + q1] - rind[rt0]
+    for q in range(q1, r):
+        x = rind[rs + q]
+        while rind[p] != x:
+            p += 1
+        rel[q] = p - rt0
+
+
+@njit(cache=True)
+def _run_end(rind, rs, r, q, lt):
+    qe = q
+    while qe < r and rind[rs + qe] < lt:
+        qe += 1
+    return qe
+
+
+@njit(cache=True, fastmath=_FM)
+def _tri_inverse(B, w, Li):
+    """Li = inverse of the lower triangular B[:w, :w] (row-oriented, contiguous inner loops)."""
+    for i in range(w):
+        for j in range(i + 1):
+            Li[i, j] = 0.0
+        Li[i, i] = 1.0
+        for j in range(i):
+            a = B[i, j]
+            if a != 0.0:
+                for k in range(j + 1):
+                    Li[i, k] -= a * Li[j, k]
+        d = 1.0 / B[i, i]
+        for k in range(i + 1):
+            Li[i, k] *= d
+        for k in range(i + 1, w):
+            Li[i, k] = 0.0
+
+
+@njit(cache=True, fastmath=_FM)
+def _factor(vals, sstart, snode, rptr, rind, lptr, bad):
+    """Right-looking supernodal Cholesky in place; returns 0, or 1 + the column of a pivot that
+    is not positive (its value in ``bad[0]``)."""
+    ns = sstart.size - 1
+    maxr = 0
+    maxw = 0
+    for s in range(ns):
+        maxr = max(maxr, rptr[s + 1] - rptr[s])
+        maxw = max(maxw, sstart[s + 1] - sstart[s])
+    rel = np.empty(maxr, np.int64)
+    for s in range(ns):
+        f = sstart[s]
+        w = sstart[s + 1] - f
+        r = rptr[s + 1] - rptr[s]
+        rs = rptr[s]
+        m = r - w
+        B = vals[lptr[s]:lptr[s + 1]].reshape(r, w)
+        # Cholesky of the diagonal block and solve of the block below, column by column
+        for k in range(w):
+            d = B[k, k]
+            for j in range(k):
+                d -= B[k, j] * B[k, j]
+            if not d > 0.0:
+                bad[0] = d
+                return f + k + 1
+            d = np.sqrt(d)
+            B[k, k] = d
+            for i in range(k + 1, r):
+                x = B[i, k]
+                for j in range(k):
+                    x -= B[i, j] * B[k, j]
+                B[i, k] = x / d
+        if m == 0:
+            continue
+        # scatter -Bb Bb^T into the ancestors, one ancestor supernode at a time
+        q = w
+        while q < r:
+            t = snode[rind[rs + q]]
+            ft = sstart[t]
+            wt = sstart[t + 1] - ft
+            qe = _run_end(rind, rs, r, q, ft + wt)
+            _relpos(rind, rs, r, q, rptr[t], rptr[t + 1], rel)
+            T = vals[lptr[t]:lptr[t + 1]].reshape(rptr[t + 1] - rptr[t], wt)
+            for q2 in range(q, r):
+                row = rel[q2]
+                for qc in range(q, min(qe, q2 + 1)):
+                    x = 0.0
+                    for k in range(w):
+                        x += B[q2, k] * B[qc, k]
+                    T[row, rind[rs + qc] - ft] -= x
+            q = qe
+    return 0
+
+
+@njit(cache=True, fastmath=_FM)
+def _selinv(vals, sstart, snode, rptr, rind, lptr):
+    """Blocked Takahashi recursion, in place: on entry the Cholesky factor, on exit Z = A^-1 on
+    the supernodal pattern (full diagonal blocks)."""
+    ns = sstart.size - 1
+    maxr = 0
+    maxw = 0
+    for s in range(ns):
+        maxr = max(maxr, rptr[s + 1] - rptr[s])
+        maxw = max(maxw, sstart[s + 1] - sstart[s])
+    rel = np.empty(maxr, np.int64)
+    Zbuf = np.empty(maxr * maxr)
+    Libuf = np.empty(maxw * maxw)
+    LiTbuf = np.empty(maxw * maxw)
+    LhTbuf = np.empty(maxr * maxw)
+    YTbuf = np.empty(maxr * maxw)
+    for s in range(ns - 1, -1, -1):
+        f = sstart[s]
+        w = sstart[s + 1] - f
+        r = rptr[s + 1] - rptr[s]
+        rs = rptr[s]
+        B = vals[lptr[s]:lptr[s + 1]].reshape(r, w)
+        m = r - w
+        Li = Libuf[:w * w].reshape(w, w)
+        _tri_inverse(B, w, Li)
+        LiT = LiTbuf[:w * w].reshape(w, w)          # upper triangular L_ss^-T
+        for a in range(w):
+            for b in range(w):
+                LiT[a, b] = Li[b, a]
+        # LhT = (L_Rs L_ss^-1)^T, w x m
+        LhT = LhTbuf[:m * w].reshape(w, m)
+        for i in range(m):
+            for j in range(w):
+                x = 0.0
+                for k in range(j, w):
+                    x += B[w + i, k] * LiT[j, k]
+                LhT[j, i] = x
+        # gather the lower triangle of Z_RR (m x m) from the ancestors, then mirror it
+        Z = Zbuf[:m * m].reshape(m, m)
+        q = w
+        while q < r:
+            t = snode[rind[rs + q]]
+            ft = sstart[t]
+            wt = sstart[t + 1] - ft
+            qe = _run_end(rind, rs, r, q, ft + wt)
+            _relpos(rind, rs, r, q, rptr[t], rptr[t + 1], rel)
+            T = vals[lptr[t]:lptr[t + 1]].reshape(rptr[t + 1] - rptr[t], wt)
+            for q2 in range(q, r):
+                row = rel[q2]
+                for qc in range(q, min(qe, q2 + 1)):
+                    Z[q2 - w, qc - w] = T[row, rind[rs + qc] - ft]
+            q = qe
+        for i in range(m):
+            for j in range(i):
+                Z[j, i] = Z[i, j]
+        # Y = Z_RR Lhat (stored transposed) ; Z_Rs = -Y ; Z_ss = D^-1 + Lhat^T Y
+        YT = YTbuf[:m * w].reshape(w, m)
+        for i in range(m):
+            for j in range(w):
+                x = 0.0
+                for k in range(m):
+                    x += LhT[j, k] * Z[i, k]
+                YT[j, i] = x
+        for i in range(w):
+            for j in range(i + 1):
+                x = 0.0
+                for k in range(max(i, j), w):         # D^-1 = L_ss^-T L_ss^-1
+                    x += LiT[i, k] * LiT[j, k]
+                for k in range(m):
+                    x += LhT[i, k] * YT[j, k]
+                B[i, j] = x
+                B[j, i] = x
+        for i in range(m):
+            for j in range(w):
+                B[w + i, j] = -YT[j, i]
+    return 0
+
+
+@njit(cache=True)
+def _extract(indptr, indices, perm, iperm, sstart, snode, rptr, rind, lptr, vals):
+    """Z at the pattern of A, aligned with A's CSC data."""
+    out = np.empty(indices.size)
+    n = perm.size
+    pos = np.empty(n, np.int64)
+    for s in range(sstart.size - 1):
+        f, l = sstart[s], sstart[s + 1]
+        w = l - f
+        for q in range(rptr[s], rptr[s + 1]):
+            pos[rind[q]] = q - rptr[s]
+        for j in range(f, l):
+            oj = perm[j]
+            for p in range(indptr[oj], indptr[oj + 1]):
+                a = iperm[indices[p]]
+                if a >= j:
+                    out[p] = vals[lptr[s] + pos[a] * w + (j - f)]
+                else:
+                    t = snode[a]
+                    wt = sstart[t + 1] - sstart[t]
+                    qq = _find(rind, rptr[t], rptr[t + 1], j)
+                    out[p] = vals[lptr[t] + qq * wt + (a - sstart[t])]
+    return out
+
+
+@njit(cache=True)
+def _asymmetry(indptr, indices, data):
+    """Largest |A_ij - A_ji| of a CSC matrix with sorted indices, or -1.0 if the pattern is not
+    symmetric (one pass: the mirror of column j's entry i is the next unvisited one of column i)."""
+    n = indptr.size - 1
+    cursor = indptr[:-1].copy()
+    worst = 0.0
+    for j in range(n):
+        for p in range(indptr[j], indptr[j + 1]):
+            i = indices[p]
+            c = cursor[i]
+            if c >= indptr[i + 1] or indices[c] != j:
+                return -1.0
+            cursor[i] = c + 1
+            worst = max(worst, abs(data[p] - data[c]))
+    return worst
+
+
+@njit(cache=True)
+def _unit_factor_csc(sstart, rptr, rind, lptr, vals):
+    """The supernodal Cholesky factor as ``d`` and the strictly lower unit factor in CSC."""
+    ns = sstart.size - 1
+    n = sstart[ns]
+    d = np.empty(n)
+    indptr = np.zeros(n + 1, np.int64)
+    for s in range(ns):
+        r = rptr[s + 1] - rptr[s]
+        for j in range(sstart[s], sstart[s + 1]):
+            indptr[j + 1] = indptr[j] + r - (j - sstart[s]) - 1
+    indices = np.empty(indptr[n], np.int64)
+    data = np.empty(indptr[n])
+    for s in range(ns):
+        f = sstart[s]
+        w = sstart[s + 1] - f
+        r = rptr[s + 1] - rptr[s]
+        base = lptr[s]
+        for j in range(f, f + w):
+            c = j - f
+            piv = vals[base + c * w + c]
+            d[j] = piv * piv
+            p = indptr[j]
+            for q in range(c + 1, r):
+                indices[p] = rind[rptr[s] + q]
+                data[p] = vals[base + q * w + c] / piv
+                p += 1
+    return indptr, indices, data, d
+
+
+def _check_sparse_spd(N, name="N"):
+    """A square, symmetric, finite scipy.sparse matrix as canonical CSC (sorted, no duplicates);
+    the caller's matrix is never modified."""
     if not sps.issparse(N):
-        raise ShapeError("N must be a scipy.sparse matrix")
+        raise ArgumentTypeError(f"{name} must be a scipy.sparse matrix, got {type(N).__name__}")
     if N.ndim != 2 or N.shape[0] != N.shape[1]:
-        raise ShapeError(f"N must be square, got {N.shape}")
-    N = sps.csc_matrix(N, dtype=float)
-    N.sum_duplicates()
-    N.sort_indices()
+        raise ShapeError(f"{name} must be square, got shape {N.shape}")
+    if N.shape[0] == 0:
+        raise ShapeError(f"{name} is empty")
+    if np.iscomplexobj(N.data) or N.dtype.kind not in "biuf":
+        raise ArgumentTypeError(f"{name} must have real entries, got dtype {N.dtype}")
+    N = N.tocsc(copy=False) if N.format == "csc" else N.tocsc()
+    if N.dtype != np.float64:
+        N = N.astype(np.float64)
+    if not N.has_canonical_format:
+        N = N.copy()
+        N.sum_duplicates()
     if not np.all(np.isfinite(N.data)):
-        raise ShapeError("N contains NaN or inf")
-    asym = abs(N - N.T)
-    scale = abs(N).max() if N.nnz else 0.0
-    if asym.nnz and asym.max() > 1e-10 * scale:
-        raise CovarianceError("N is not symmetric")
+        raise NonFiniteError(f"{name} contains NaN or inf")
+    scale = np.abs(N.data).max(initial=0.0)
+    asym = _asymmetry(N.indptr, N.indices, N.data)
+    if asym < 0:  # the stored pattern is not symmetric (explicit zeros on one side only)
+        asym = abs(N - N.T).max()
+    if asym > 1e-10 * scale:
+        raise CovarianceError(f"{name} is not symmetric (largest |N_ij - N_ji| = {asym:.3g}, "
+                              f"largest entry {scale:.3g})")
     return N
 
 
-def _symbolic_pattern(Ap):
-    """Column patterns (strictly lower, sorted) of the Cholesky factor of the symmetric CSC
-    matrix ``Ap`` by the elimination tree: pattern(j) = {i > j: A_ij != 0} united with the
-    patterns of the children of j, less j."""
-    n = Ap.shape[0]
-    children = [[] for _ in range(n)]
-    pats = [None] * n
-    indptr, indices = Ap.indptr, Ap.indices
-    for j in range(n):
-        col = indices[indptr[j]:indptr[j + 1]]
-        parts = [col[col > j]]
-        for c in children[j]:
-            pc = pats[c]
-            parts.append(pc[pc > j])
-        p = np.unique(np.concatenate(parts)) if len(parts) > 1 else parts[0]
-        pats[j] = p
-        if p.size:
-            children[p[0]].append(j)
-    return pats
+def _mmd_order(N):
+    """SuperLU's multiple minimum degree ordering of ``N + N^T``. scipy exposes SuperLU's
+    orderings only with a factorization; an incomplete one that drops every fill entry costs
+    about as much as the ordering itself."""
+    lu = spla.spilu(N, drop_tol=np.inf, fill_factor=1, permc_spec="MMD_AT_PLUS_A",
+                    diag_pivot_thresh=0.0, options=dict(SymmetricMode=True))
+    return np.argsort(lu.perm_c)
 
 
-def ldl_factor(N):
-    """Sparse ``P N P^T = L D L^T`` with a fill-reducing ordering.
+def _inverse_permutation(p):
+    ip = np.empty(p.size, np.int64)
+    ip[p] = np.arange(p.size)
+    return ip
 
-    The ordering is SuperLU's multiple minimum degree on ``N + N^T``; the numeric factorization
-    is SuperLU (``scipy.sparse.linalg.splu``) in symmetric mode without pivoting, so
-    ``U = D L^T``; the structural pattern of ``L`` is recomputed from the elimination tree (so it
-    is closed under the fill rule even where values cancel).
+
+def _analyse(N, ordering):
+    """Ordering, postordered elimination tree, column counts and supernodes of N."""
+    n = N.shape[0]
+    indptr, indices = N.indptr, N.indices
+    lower = (N.nnz + n) // 2
+    candidates = []
+    if ordering in ("auto", "natural"):
+        candidates.append(np.arange(n))
+    if ordering in ("auto", "mmd"):
+        candidates.append(None)
+    best = None
+    for p0 in candidates:
+        if p0 is None:
+            if best is not None and best[0] <= 1.2 * lower:
+                break  # the natural ordering is within 20 % of the no-fill bound: keep it
+            p0 = _mmd_order(N)
+        parent0 = _etree(indptr, indices, p0, _inverse_permutation(p0))
+        post = _postorder(parent0)
+        perm = p0[post]
+        iperm = _inverse_permutation(perm)
+        ipost = _inverse_permutation(post)
+        pp = parent0[post]
+        parent = np.where(pp >= 0, ipost[np.maximum(pp, 0)], -1)
+        counts = _colcounts(indptr, indices, perm, iperm, parent)
+        nnz = int(counts.sum())
+        if best is None or nnz < best[0]:
+            best = (nnz, perm, iperm, parent, counts)
+    nnz, perm, iperm, parent, counts = best
+    sstart = _supernodes(parent, counts)
+    snode, _, rptr, rind = _symbolic(indptr, indices, perm, iperm, parent, sstart)
+    lptr = _block_offsets(sstart, rptr)
+    return _Symbolic(perm, iperm, sstart, snode, rptr, rind, lptr, nnz - n)
+
+
+@dataclass(frozen=True)
+class _Symbolic:
+    perm: np.ndarray
+    iperm: np.ndarray
+    sstart: np.ndarray
+    snode: np.ndarray
+    rptr: np.ndarray
+    rind: np.ndarray
+    lptr: np.ndarray
+    nnz_L: int
+
+
+def _cholesky(N, ordering):
+    sym = _analyse(N, ordering)
+    vals = _scatter_input(N.indptr, N.indices, N.data, sym.perm, sym.iperm, sym.sstart,
+                          sym.snode, sym.rptr, sym.rind, sym.lptr)
+    pivot = np.zeros(1)
+    bad = _factor(vals, sym.sstart, sym.snode, sym.rptr, sym.rind, sym.lptr, pivot)
+    if bad:
+        j = bad - 1
+        if abs(pivot[0]) * MAX_CONDITION <= N[sym.perm[j], sym.perm[j]]:
+            raise SingularMatrixError(f"N is numerically singular (pivot {j} of the ordered "
+                                      f"matrix vanishes to rounding: {pivot[0]:.2g})")
+        raise CovarianceError(f"N is not positive definite (pivot {j} of the ordered matrix is "
+                              f"{pivot[0]:.3g})")
+    # scale-free singularity test: the pivot over the diagonal entry is the fraction of the
+    # variable's weight not explained by the variables ordered before it
+    piv = _diagonal_of_factor(sym.sstart, sym.lptr, vals) ** 2
+    diag = N.diagonal()[sym.perm]
+    if np.any(piv * MAX_CONDITION < diag):
+        raise SingularMatrixError(f"N is numerically singular (smallest relative pivot "
+                                  f"{np.min(piv / diag):.2g}, bound 1/{MAX_CONDITION:.0e})")
+    return sym, vals
+
+
+def _diagonal_of_factor(sstart, lptr, vals):
+    w = np.diff(sstart)
+    col = np.arange(sstart[-1]) - np.repeat(sstart[:-1], w)
+    return vals[np.repeat(lptr[:-1], w) + col * np.repeat(w, w) + col]
+
+
+def ldl_factor(N, ordering="auto"):
+    """Sparse ``P N P^T = L D L^T`` with a fill-reducing ordering, by the book's supernodal
+    Cholesky factorization.
+
+    The ordering is the natural one when its factor has at most 20 % more nonzeros than the
+    lower triangle of ``N`` (a banded matrix), else SuperLU's multiple minimum degree on
+    ``N + N^T``; the elimination tree is postordered, columns with nested patterns are grouped
+    into supernodes (dense blocks, CHOLMOD's relaxed amalgamation), and the factorization is a
+    right-looking supernodal Cholesky ``N = L_c L_c^T`` with ``D = diag(L_c)^2``,
+    ``L = L_c D^-1/2``.
+
+    Parameters
+    ----------
+    N : scipy.sparse matrix (n, n)
+        Symmetric positive definite.
+    ordering : {"auto", "mmd", "natural"}
 
     Returns
     -------
     perm : ndarray (n,)
         ``N[perm][:, perm] = L D L^T``.
     L : scipy.sparse.csc_matrix
-        Strictly lower triangular part of the unit lower factor, with the full structural
-        pattern (explicit zeros kept).
+        Strictly lower triangular part of the unit lower factor, with the structural pattern of
+        the supernodal factor (explicit zeros kept; the pattern is closed under the fill rule).
     d : ndarray (n,)
         Diagonal of D (all positive).
 
     Raises
     ------
-    ShapeError, CovarianceError
-        N not square sparse, or not symmetric, or not positive definite.
+    ArgumentTypeError, ShapeError, NonFiniteError
+        N not a real square sparse matrix, or not finite.
+    CovarianceError
+        N not symmetric or not positive definite.
+    SingularMatrixError
+        N numerically singular (a relative pivot below ``1 / MAX_CONDITION``).
     """
+    check_option(ordering, ("auto", "mmd", "natural"), "ordering")
     N = _check_sparse_spd(N)
+    sym, vals = _cholesky(N, ordering)
+    indptr, indices, data, d = _unit_factor_csc(sym.sstart, sym.rptr, sym.rind, sym.lptr, vals)
     n = N.shape[0]
-    try:
-        lu = spla.splu(N, permc_spec="MMD_AT_PLUS_A", diag_pivot_thresh=0.0,
-                       options=dict(SymmetricMode=True))
-    except RuntimeError as exc:  # exactly singular
-        raise CovarianceError(f"N is not positive definite ({exc})") from None
-    if not np.array_equal(lu.perm_r, lu.perm_c):
-        raise CovarianceError("N is not positive definite (the factorization had to pivot)")
-    perm = np.argsort(lu.perm_c)
-    d = lu.U.diagonal()
-    if np.any(d <= 0) or not np.all(np.isfinite(d)):
-        raise CovarianceError("N is not positive definite (non-positive pivot in L D L^T)")
-    Ap = N[perm][:, perm].tocsc()
-    Ap.sort_indices()
-    pats = _symbolic_pattern(Ap)
-    counts = np.array([p.size for p in pats], dtype=np.int64)
-    indptr = np.concatenate([[0], np.cumsum(counts)])
-    indices = np.concatenate(pats) if n else np.zeros(0, int)
-    cols = np.repeat(np.arange(n), counts)
-    # scatter the numeric values of SuperLU's L (strictly lower part) into the pattern
-    Lsl = sps.tril(lu.L, k=-1).tocoo()
-    keys = cols * n + indices
-    qkeys = Lsl.col.astype(np.int64) * n + Lsl.row
-    pos = np.searchsorted(keys, qkeys)
-    if np.any(pos >= keys.size) or np.any(keys[np.minimum(pos, keys.size - 1)] != qkeys):
-        raise SingularMatrixError("internal error: numeric factor outside the symbolic pattern")
-    data = np.zeros(indices.size)
-    data[pos] = Lsl.data
-    L = sps.csc_matrix((data, indices, indptr), shape=(n, n))
-    return perm, L, d
+    return sym.perm, sps.csc_matrix((data, indices, indptr), shape=(n, n)), d
 
 
-def selected_inverse(N, return_info=False):
+def selected_inverse(N, return_info=False, ordering="auto"):
     """Entries of ``N^-1`` on the sparsity pattern of ``N``, without forming the dense inverse.
 
     Takahashi, Fagan & Chen (1973) recursion on the sparse factorization ``P N P^T = L D L^T``
     (cited in note 2, Sect. 2.4.2 (ii); book {ref}`rao-sec-selected`): with ``Z = (P N P^T)^-1``,
     for ``j = n-1, ..., 0`` and ``J`` the pattern of column j of L,
 
-    ``Z[J, j] = -Z[J, J] L[J, j]``,   ``Z[j, j] = 1/d_j - L[J, j]^T Z[J, j]``.
+    ``Z[J, j] = -Z[J, J] L[J, j]``,   ``Z[j, j] = 1/d_j - L[J, j]^T Z[J, j]``,
 
-    Only entries on the (closed) pattern of ``L + L^T`` are ever computed; it contains the
-    pattern of N.
+    book {eq}`rao-eq-takahashi`. It runs blocked, one supernode ``S`` (columns with a common
+    pattern ``R`` below them) at a time, with dense kernels (book {eq}`rao-eq-takahashi-block`):
+    ``Z[R, S] = -Z[R, R] Lhat[R, S]``, ``Z[S, S] = D_S^-1 - Lhat[R, S]^T Z[R, S]``, where
+    ``Lhat[R, S] = L_c[R, S] L_c[S, S]^-1`` and ``D_S = L_c[S, S] L_c[S, S]^T`` come from the
+    supernodal Cholesky factor of :func:`ldl_factor`. The factor is overwritten by Z in place,
+    so the memory is that of the factor. Only entries on the (closed) pattern of ``L + L^T``
+    are computed; it contains the pattern of N. The cost grows like that of the factorization.
 
     Parameters
     ----------
     N : scipy.sparse matrix (n, n)
         Symmetric positive definite.
     return_info : bool
-        Also return a dict with ``nnz_N``, ``nnz_L`` (strictly lower factor incl. fill), ``perm``.
+        Also return a dict with ``nnz_N``, ``nnz_L`` (strictly lower factor incl. fill),
+        ``perm``, ``supernodes`` and ``stored`` (entries of the supernodal blocks).
+    ordering : {"auto", "mmd", "natural"}
+        Fill-reducing ordering, see :func:`ldl_factor`.
 
     Returns
     -------
@@ -317,63 +999,19 @@ def selected_inverse(N, return_info=False):
 
     Raises
     ------
-    ShapeError, CovarianceError
-        Not a square sparse matrix, not symmetric, or not positive definite.
+    ArgumentTypeError, ShapeError, NonFiniteError, CovarianceError, SingularMatrixError
+        As :func:`ldl_factor`.
     """
+    check_option(ordering, ("auto", "mmd", "natural"), "ordering")
     N = _check_sparse_spd(N)
-    n = N.shape[0]
-    perm, L, d = ldl_factor(N)
-    indptr, rows, lval = L.indptr, L.indices, L.data
-    cols = np.repeat(np.arange(n), np.diff(indptr))
-    keys = cols.astype(np.int64) * n + rows          # sorted: CSC with sorted rows
-    z = np.zeros(rows.size)                           # Z on the strictly lower pattern
-    zd = np.zeros(n)                                  # diagonal of Z
-    tril_cache = {}
-    for j in range(n - 1, -1, -1):
-        a, b = indptr[j], indptr[j + 1]
-        J = rows[a:b]
-        lj = lval[a:b]
-        m = J.size
-        if m == 0:
-            zd[j] = 1.0 / d[j]
-            continue
-        if m not in tril_cache:
-            tril_cache[m] = np.tril_indices(m, -1)
-        r, c = tril_cache[m]
-        S = np.empty((m, m))
-        S[np.arange(m), np.arange(m)] = zd[J]
-        if r.size:
-            q = J[c].astype(np.int64) * n + J[r]
-            pos = np.searchsorted(keys, q)
-            # the filled pattern is closed under the recursion; reading outside it would
-            # silently take a wrong entry, so check membership
-            if np.any(pos >= keys.size) or np.any(keys[np.minimum(pos, keys.size - 1)] != q):
-                raise SingularMatrixError("internal error: Takahashi recursion left the filled "
-                                          "pattern of L")
-            vals = z[pos]
-            S[r, c] = vals
-            S[c, r] = vals
-        zj = -S @ lj
-        z[a:b] = zj
-        zd[j] = 1.0 / d[j] - lj @ zj
-    # read Z at N's pattern, mapped to the permuted ordering
-    iperm = np.empty(n, dtype=np.int64)
-    iperm[perm] = np.arange(n)
-    Nc = N.tocoo()
-    pi, pj = iperm[Nc.row], iperm[Nc.col]
-    lo, hi = np.minimum(pi, pj), np.maximum(pi, pj)
-    out = np.empty(Nc.nnz)
-    diag = lo == hi
-    out[diag] = zd[lo[diag]]
-    off = ~diag
-    q = lo[off] * n + hi[off]
-    pos = np.searchsorted(keys, q)
-    if np.any(pos >= keys.size) or np.any(keys[np.minimum(pos, keys.size - 1)] != q):
-        raise SingularMatrixError("internal error: pattern of N outside the filled pattern")
-    out[off] = z[pos]
-    res = sps.csc_matrix((out, (Nc.row, Nc.col)), shape=N.shape)
+    sym, vals = _cholesky(N, ordering)
+    _selinv(vals, sym.sstart, sym.snode, sym.rptr, sym.rind, sym.lptr)
+    out = _extract(N.indptr, N.indices, sym.perm, sym.iperm, sym.sstart, sym.snode, sym.rptr,
+                   sym.rind, sym.lptr, vals)
+    res = sps.csc_matrix((out, N.indices.copy(), N.indptr.copy()), shape=N.shape)
     if return_info:
-        return res, {"nnz_N": int(N.nnz), "nnz_L": int(L.nnz), "perm": perm}
+        return res, {"nnz_N": int(N.nnz), "nnz_L": sym.nnz_L, "perm": sym.perm,
+                     "supernodes": int(sym.sstart.size - 1), "stored": int(sym.lptr[-1])}
     return res
 
 
@@ -408,7 +1046,9 @@ class SelfCalibration:
 
     def __post_init__(self):
         if not sps.issparse(self.B):
-            raise ShapeError("B must be a scipy.sparse matrix")
+            raise ArgumentTypeError(f"B must be a scipy.sparse matrix, got {type(self.B).__name__}")
+        if not np.all(np.isfinite(self.B.data)):
+            raise NonFiniteError("B contains NaN or inf")
         n, _ = self.B.shape
         C = check_matrices(self.C, (n, None), "C")
         blocks = check_covariance(self.cov0_blocks, None, "cov0_blocks")
@@ -498,12 +1138,19 @@ class SelfCalibrationResult:
     cov_theta: np.ndarray
 
 
+def _check_problem(sc):
+    if not isinstance(sc, SelfCalibration):
+        raise ArgumentTypeError(f"sc must be a SelfCalibration, got {type(sc).__name__}")
+    return sc
+
+
 def fusion_model(sc):
     """Design and observation covariances of the fusion models B and D.
 
     Returns ``X_D = [[B, C], [0, I]]`` (2.32), (2.53), the covariance (2.33) of model B and the
     joint covariance (2.23) = (2.54) of model D, all dense, for the observations ``(y, c_a)``.
     """
+    _check_problem(sc)
     Y, Cn = sc.n_obj, sc.n_cal
     X = sc.X.toarray()
     XD = np.block([[X], [np.zeros((Cn, Y)), np.eye(Cn)]])
@@ -527,13 +1174,7 @@ def _gls_dense(X, y, cov):
         raise CovarianceError("covariance of the observations is not positive definite") from None
     A = np.linalg.solve(Lc, X)
     b = np.linalg.solve(Lc, y.reshape(-1, y.shape[-1]).T)
-    N = A.T @ A
-    try:
-        Lq = np.linalg.cholesky(N)
-    except np.linalg.LinAlgError:
-        raise SingularMatrixError("normal matrix is singular") from None
-    Li = np.linalg.inv(Lq)
-    cov_x = Li.T @ Li
+    cov_x = _inv_spd(_sym(A.T @ A))
     theta = (cov_x @ (A.T @ b)).T.reshape(y.shape[:-1] + (X.shape[1],))
     return theta, _sym(cov_x)
 
@@ -559,17 +1200,20 @@ def estimate_model(sc, y, model, c_a=None):
     Returns
     -------
     SelfCalibrationResult
+
+    Raises
+    ------
+    ArgumentTypeError, ShapeError, NonFiniteError, InvalidValueError
+        Wrong problem type, shapes, NaN/inf, or an unknown model.
     """
-    y = check_finite(y, "y")
-    if y.shape[-1] != sc.n:
-        raise ShapeError(f"y must have shape (..., {sc.n}), got {y.shape}")
-    model = str(model).upper()
+    _check_problem(sc)
+    model = check_option(model, ("A", "B", "C", "D"), "model")
+    y = check_vectors(y, sc.n, "y")
     if model in ("B", "D"):
         if c_a is None:
             raise ShapeError(f"model {model} needs the prior calibration c_a")
-        c_a = check_finite(c_a, "c_a")
-        if c_a.shape[-1] != sc.n_cal:
-            raise ShapeError(f"c_a must have shape (..., {sc.n_cal}), got {c_a.shape}")
+        c_a = check_vectors(c_a, sc.n_cal, "c_a")
+        check_batch(y=(y, 1), c_a=(c_a, 1))
     if model in ("A", "B"):
         N = sc.normal_matrix(prior=model == "B")
         rhs = (sc.X.T @ (sc.W0 @ y.reshape(-1, sc.n).T)).T      # (K, U): n_0 of (2.30)
@@ -592,7 +1236,58 @@ def estimate_model(sc, y, model, c_a=None):
         lb = np.concatenate([y, np.broadcast_to(c_a, y.shape[:-1] + (sc.n_cal,))], axis=-1)
         theta, cov = _gls_dense(XD, lb, covD)
         return SelfCalibrationResult(model, theta, cov)
-    raise ValueError(f"model must be one of 'A', 'B', 'C', 'D', got {model!r}")
+
+
+def partial_calibration(sc, y, C1, c_a1, c_a2, cov_ca1=None):
+    """Self-calibration with partly fixed calibration values, note Remark 2 of Sect. 2.4.3,
+    (2.37)-(2.39), book {ref}`rao-sec-partial`.
+
+    The observations carry the effect ``C1 c_a1 + C2 c_a2`` (2.37) of two groups of calibration
+    values; ``c_a1`` are fixed values used only to correct the observations, and ``C2 = C`` of
+    the problem, so (2.38) becomes (2.39): ``(y + C1 c_a1) + v = B y_obj + C (c - c_a2)``.
+    The sparse model A estimates ``(y_obj, Delta c)`` from the corrected observations, and
+    ``c = c_a2 + Delta c``.
+
+    Parameters
+    ----------
+    sc : SelfCalibration
+    y : ndarray (..., n)
+        Observations (leading axes are batch axes).
+    C1 : ndarray (n, C1)
+        Effect of the fixed calibration values on the observations.
+    c_a1 : ndarray (..., C1)
+        The fixed values.
+    c_a2 : ndarray (..., C)
+        Prior values of the estimated calibration parameters.
+    cov_ca1 : ndarray (C1, C1), optional
+        Covariance of the error of ``c_a1``. The fixed values then add ``C1 Sigma C1^T`` to the
+        covariance of the observations, which is *not* of Rao's form (2.7) unless ``C1`` lies in
+        the column space of ``X``; the returned covariance is the sandwich of model A's
+        estimator with it. Without it, model A's ``N_0^-1`` (2.31).
+
+    Returns
+    -------
+    SelfCalibrationResult
+        ``theta = (y_obj, c)`` and its covariance (model ``"A2"``).
+    """
+    _check_problem(sc)
+    y = check_vectors(y, sc.n, "y")
+    C1 = check_matrices(C1, (sc.n, None), "C1")
+    if C1.ndim != 2:
+        raise ShapeError(f"C1 must be ({sc.n}, C1), got {C1.shape}")
+    c_a1 = check_vectors(c_a1, C1.shape[1], "c_a1")
+    c_a2 = check_vectors(c_a2, sc.n_cal, "c_a2")
+    check_batch(y=(y, 1), c_a1=(c_a1, 1), c_a2=(c_a2, 1))
+    corrected = y + c_a1 @ C1.T                                                  # (2.39)
+    res = estimate_model(sc, corrected, "A")
+    theta = np.concatenate([res.theta[..., :sc.n_obj],
+                            res.theta[..., sc.n_obj:] + c_a2], axis=-1)           # c = c_a2 + dc
+    cov = res.cov_theta
+    if cov_ca1 is not None:
+        cov_ca1 = check_covariance(cov_ca1, C1.shape[1], "cov_ca1")
+        H = cov @ (sc.X.T @ (sc.W0 @ C1))                                         # (U, C1)
+        cov = _sym(cov + H @ cov_ca1 @ H.T)
+    return SelfCalibrationResult("A2", theta, cov)
 
 
 def table_covariances(sc):
@@ -608,24 +1303,25 @@ def table_covariances(sc):
     dict
         Keys ``"A"``, ``"B"``, ``"C"``, ``"D"``; values ndarray (Y + C, Y + C).
     """
+    _check_problem(sc)
     Y, Cn = sc.n_obj, sc.n_cal
     N0 = sc.normal_matrix().toarray()
     M0 = sc.normal_matrix(prior=True).toarray()
-    A = _sym(np.linalg.inv(N0))
+    A = _inv_spd(N0, "N_0")
     E = np.zeros((Y + Cn, Y + Cn))
     E[Y:, Y:] = sc.cov_ca
     D = np.zeros_like(E)
-    D[:Y, :Y] = np.linalg.inv(N0[:Y, :Y])
+    D[:Y, :Y] = _inv_spd(N0[:Y, :Y], "B^T W_0 B")
     D[Y:, Y:] = sc.cov_ca
-    return {"A": A, "B": _sym(np.linalg.inv(M0)), "C": A + E, "D": _sym(D)}
+    return {"A": A, "B": _inv_spd(M0, "M_0"), "C": A + E, "D": _sym(D)}
 
 
 def loewner_eigenvalues(A, B):
     """Eigenvalues of ``A - B`` (symmetrized), ascending: ``A >= B`` in the Loewner order iff all
     are >= 0."""
-    A = np.asarray(A, dtype=float)
-    B = np.asarray(B, dtype=float)
-    if A.shape != B.shape or A.ndim != 2 or A.shape[0] != A.shape[1]:
+    A = check_finite(A, "A")
+    B = check_finite(B, "B")
+    if A.shape != B.shape or A.ndim != 2 or A.shape[0] != A.shape[1] or A.size == 0:
         raise ShapeError(f"need two square matrices of one shape, got {A.shape} and {B.shape}")
     return np.linalg.eigvalsh(_sym(A - B))
 
@@ -639,16 +1335,17 @@ def bilinear_surface_design(u, v, knots):
     Raises
     ------
     ShapeError
+        If ``u`` and ``v`` differ in length or are empty.
+    InvalidValueError
         If a coordinate lies outside ``[0, 1]`` or ``knots < 2``.
     """
     u = check_finite(u, "u").ravel()
     v = check_finite(v, "v").ravel()
-    if u.shape != v.shape:
-        raise ShapeError("u and v must have the same length")
-    if knots < 2:
-        raise ShapeError("need at least 2 knots per axis")
+    if u.shape != v.shape or u.size == 0:
+        raise ShapeError(f"u and v must have one, nonzero length, got {u.size} and {v.size}")
+    knots = check_integer(knots, "knots", minimum=2)
     if np.any((u < 0) | (u > 1) | (v < 0) | (v > 1)):
-        raise ShapeError("surface coordinates must lie in [0, 1]")
+        raise InvalidValueError("surface coordinates must lie in [0, 1]")
     h = knots - 1
     iu = np.minimum((u * h).astype(int), h - 1)
     iv = np.minimum((v * h).astype(int), h - 1)
@@ -682,8 +1379,23 @@ def scanner_calibration_design(u, v, stations, station_index, extent=10.0):
         Which station observed each point.
     """
     st = check_matrices(stations, (None, 3), "stations")
+    if st.ndim != 2 or st.shape[0] == 0:
+        raise ShapeError(f"stations must be (S, 3), got {st.shape}")
+    if np.any(st[:, 2] <= 0):
+        raise InvalidValueError("station heights (third coordinate) must be positive")
+    u = check_finite(u, "u").ravel()
+    v = check_finite(v, "v").ravel()
     idx = np.asarray(station_index)
-    pu, pv = np.asarray(u) * extent, np.asarray(v) * extent
+    if idx.dtype.kind not in "iu":
+        raise ArgumentTypeError(f"station_index must be integers, got dtype {idx.dtype}")
+    idx = idx.ravel()
+    if not (u.size == v.size == idx.size) or u.size == 0:
+        raise ShapeError(f"u, v and station_index must have one, nonzero length, got "
+                         f"{u.size}, {v.size}, {idx.size}")
+    if np.any((idx < 0) | (idx >= st.shape[0])):
+        raise InvalidValueError(f"station_index must lie in [0, {st.shape[0]})")
+    extent = check_positive(extent, "extent")
+    pu, pv = u * extent, v * extent
     d = np.hypot(pu - st[idx, 0], pv - st[idx, 1])
     H = st[idx, 2]
     rho = np.hypot(d, H)
@@ -709,9 +1421,21 @@ def laser_scan_problem(rng, n_points, knots, block=3, sigma=1.0, rho_block=0.3,
     InsufficientDataError
         If ``n_points`` is not a positive multiple of ``block`` or too small for the unknowns.
     """
+    check_rng(rng)
     if stations is None:
         stations = np.array([[-3.0, 5.0, 1.5], [13.0, 3.0, 2.5], [5.0, 14.0, 2.0]])
-    stations = np.asarray(stations, dtype=float)
+    stations = check_matrices(stations, (None, 3), "stations")
+    n_points = check_integer(n_points, "n_points")
+    knots = check_integer(knots, "knots", minimum=2)
+    block = check_integer(block, "block", minimum=1)
+    sigma = check_positive(sigma, "sigma")
+    extent = check_positive(extent, "extent")
+    cal_std = check_positive(cal_std, "cal_std")
+    if np.ndim(cal_std) != 1 or np.size(cal_std) != 3:
+        raise ShapeError(f"cal_std must hold 3 standard deviations, got {np.shape(cal_std)}")
+    rho_block = float(check_finite(rho_block, "rho_block"))
+    if not (-1.0 / max(block - 1, 1) < rho_block < 1):
+        raise CovarianceError(f"rho_block = {rho_block} does not give a positive definite block")
     if n_points <= 0 or n_points % block:
         raise InsufficientDataError(f"n_points = {n_points} must be a positive multiple of "
                                     f"block = {block}")
@@ -748,7 +1472,12 @@ def sample_scan(sc, theta, rng, size, joint=True):
     y : ndarray (size, n)
     c_a : ndarray (size, C)
     """
-    theta = check_finite(theta, "theta")
+    _check_problem(sc)
+    theta = check_vectors(theta, sc.n_obj + sc.n_cal, "theta")
+    if theta.ndim != 1:
+        raise ShapeError(f"theta must have shape ({sc.n_obj + sc.n_cal},), got {theta.shape}")
+    check_rng(rng)
+    size = check_integer(size, "size", minimum=1)
     I, b, _ = sc.cov0_blocks.shape
     Lb = np.linalg.cholesky(sc.cov0_blocks)
     e = np.einsum("ijk,sik->sij", Lb, rng.standard_normal((size, I, b))).reshape(size, sc.n)
@@ -774,6 +1503,10 @@ def fit_model_a_sparse(sc, y):
     info : dict
         ``nnz_N``, ``nnz_L``, ``bytes`` (storage of N_0 and L), ``seconds``.
     """
+    _check_problem(sc)
+    y = check_vectors(y, sc.n, "y")
+    if y.ndim != 1:
+        raise ShapeError(f"y must have shape ({sc.n},), got {y.shape}")
     t0 = perf_counter()
     N = sc.normal_matrix()
     rhs = sc.X.T @ (sc.W0 @ y)
@@ -794,14 +1527,17 @@ def fit_model_c_dense(sc, y):
     Returns ``theta``, the dense ``D(theta | C) = (X^T Sigma^-1 X)^-1`` and an info dict with
     ``bytes`` (storage of the dense Sigma) and ``seconds``.
     """
+    _check_problem(sc)
+    y = check_vectors(y, sc.n, "y")
+    if y.ndim != 1:
+        raise ShapeError(f"y must have shape ({sc.n},), got {y.shape}")
     t0 = perf_counter()
     S = sc.cov_full()
     Lc = np.linalg.cholesky(S)
     X = sc.X.toarray()
     A = np.linalg.solve(Lc, X)
     b = np.linalg.solve(Lc, y)
-    N = A.T @ A
-    cov = np.linalg.inv(N)
+    cov = _inv_spd(_sym(A.T @ A))
     theta = cov @ (A.T @ b)
     seconds = perf_counter() - t0
     return theta, _sym(cov), {"bytes": 8 * S.size, "seconds": seconds}
@@ -810,6 +1546,10 @@ def fit_model_c_dense(sc, y):
 # --------------------------------------------------------------------------------------------
 # Appendix 2.7: covariance matrices reproducing a given mean and variance of two values
 # --------------------------------------------------------------------------------------------
+
+
+def _not_scalar(name):
+    raise ShapeError(f"{name} must be a scalar")
 
 
 def two_mean_special_solution(l1, l2, x, v, k):
@@ -827,13 +1567,24 @@ def two_mean_special_solution(l1, l2, x, v, k):
     CovarianceError
         If the resulting matrix is not a covariance (``sigma2 <= 0`` or ``|rho| >= 1``): ``k``
         is outside its admissible range, e.g. (0.5, 1) for the case (2.83)/(2.84).
+    InvalidValueError, NonFiniteError, ArgumentTypeError
+        Non-finite or non-scalar data, ``v <= 0`` or ``k <= 0``.
     """
+    l1, l2, x = (float(check_finite(a, nm)) if np.ndim(a) == 0 else _not_scalar(nm)
+                 for a, nm in ((l1, "l1"), (l2, "l2"), (x, "x")))
+    v = check_positive(v, "v")
+    k = check_positive(k, "k")
+    if np.ndim(v) or np.ndim(k):
+        raise ShapeError("v and k must be scalars")
+    if l1 == l2:
+        raise DegenerateGeometryError("l1 = l2: every weighting returns the same mean")
+    scale = abs(l1) + abs(l2) + 2 * abs(x)
+    if abs(l1 + l2 - 2 * x) <= 1e-12 * scale:
+        raise DegenerateGeometryError("rho of (2.81) is undetermined (l1 + l2 = 2 x)")
     den = k * (l1 + l2 - 2 * x)
-    if abs(den) < 1e-300 or k <= 0:
-        raise DegenerateGeometryError("rho of (2.81) is undetermined (l1 + l2 = 2 x or k <= 0)")
     rho = (l2 - x + k**2 * (l1 - x)) / den
     sden = k**2 * (l1 - x) ** 2 - (l2 - x) ** 2
-    if abs(sden) < 1e-300:
+    if abs(sden) <= 1e-12 * (k**2 * (l1 - x) ** 2 + (l2 - x) ** 2):
         raise CovarianceError("sigma^2 of (2.79) is infinite for this k")
     sigma2 = v * (l1 - l2) * (l1 + l2 - 2 * x) / sden
     if not (sigma2 > 0 and abs(rho) < 1):
@@ -857,9 +1608,15 @@ def generalized_mean_covariance(x, y, theta, v, f):
     DegenerateGeometryError
         If ``y`` lies on the line (``r = 0``) or ``x`` and ``r`` are parallel.
     """
-    x = check_vectors(x, 2, "x").ravel()
-    y = check_vectors(y, 2, "y").ravel()
-    f = np.asarray(f, dtype=float)
+    x = check_vectors(x, 2, "x")
+    y = check_vectors(y, 2, "y")
+    if x.ndim != 1 or y.ndim != 1:
+        raise ShapeError(f"x and y must have shape (2,), got {x.shape} and {y.shape}")
+    if np.ndim(theta) or np.ndim(v):
+        raise ShapeError("theta and v must be scalars")
+    theta = float(check_finite(theta, "theta"))
+    v = check_positive(v, "v")
+    f = np.asarray(check_positive(f, "f"))
     r = x * theta - y
     rr, xx = r @ r, x @ x
     if rr <= 1e-300 * max(xx, 1.0) or abs(x @ r) ** 2 >= (1 - 1e-12) * rr * xx:
