@@ -348,3 +348,13 @@ def test_power_of_ks_test_matches_its_rejection_rate():
     x = f * rng.chisquare(5, size=(800, 800))
     rejected = [not stats.test_distribution(xi, dist.cdf).accepted for xi in x]
     assert _compatible(r.min, rejected), (r, np.mean(rejected))
+
+
+def test_power_skips_variance_changes_that_leave_no_covariance():
+    """With correlation 0.97 the lowered variance 1 - 10 % makes the matrix indefinite; that
+    member is left out (it is not a distribution), the raised one and the other variable remain."""
+    cov = np.array([[1.0, 0.97], [0.97, 1.0]])
+    assert np.linalg.eigvalsh(cov - 0.1 * np.diag([1.0, 0.0])).min() < 0
+    r = stats.power_covariance(cov, 3000, correlation_error=None)
+    assert 0 < r.min <= 1 and "+" in r.results[0].worst
+    assert np.isfinite(r.min)

@@ -528,7 +528,10 @@ def _variance_spectra(cov, e):
     lam = np.ones((u, u))
     lam[:, 0] = mu   # same position for all: equal spectra get equal (common-random) estimates
     names = [f"variance {i + 1} {'+' if e > 0 else '-'}{_percent(abs(e))}" for i in range(u)]
-    return lam, names
+    # lowering the variance of a variable that the others nearly determine (cov_ii P_ii >= 1/e)
+    # leaves no covariance matrix: such a change is not an alternative the data could follow
+    ok = mu > 0
+    return lam[ok], [nm for nm, k in zip(names, ok) if k]
 
 
 def _correlation_spectra(cov, e):
@@ -562,7 +565,8 @@ def power_covariance(cov, n, alpha=0.001, mean_known=False, correction=True,
 
     Families (each: the worst member, both signs):
 
-    - *one variance off*: ``cov_ii -> (1 +- variance_error) cov_ii``, all else unchanged;
+    - *one variance off*: ``cov_ii -> (1 +- variance_error) cov_ii``, all else unchanged (a
+      lowered variance that would leave no positive definite matrix is not an alternative);
     - *one correlation off*: ``rho_ij -> rho_ij +- correlation_error`` (where the result is still
       a covariance matrix).
 
@@ -728,7 +732,8 @@ def _scaled_sampler(cdf, f):
     if dist is None or not hasattr(dist, "ppf"):
         raise InvalidValueError("give `sampler`: the cdf is not a frozen scipy distribution's "
                                 "cdf, so the default (scaled) alternative cannot be drawn")
-    return lambda rng, size: f * dist.ppf(rng.uniform(size=size))
+    # the distribution's own sampler: inverting its cdf costs far more for large n
+    return lambda rng, size: f * dist.rvs(size=size, random_state=rng)
 
 
 def power(result, level=None, **alternatives):

@@ -24,6 +24,7 @@ Usage: ``python tests/mutation/run.py [--jobs 2] [--only ID ...] [--report PATH]
 import argparse
 import json
 import os
+import queue
 import shutil
 import subprocess
 import sys
@@ -81,6 +82,7 @@ def run_tests(src_dir, tests, junit, workers=None):
            "-p", "no:randomly", "--benchmark-disable", f"--junitxml={junit}", *tests]
     if workers:
         cmd[3:3] = ["-n", str(workers)]
+    Path(junit).unlink(missing_ok=True)
     start = time.monotonic()
     try:
         proc = subprocess.run(cmd, cwd=ROOT, env=env, capture_output=True, text=True,
@@ -113,10 +115,20 @@ def previous_killers(report):
     return {r["id"]: r["killed_by"] for r in data.get("mutants", []) if r.get("killed_by")}
 
 
-def mutate_and_run(m, scratch, hint=None):
+def mutate_and_run(m, slots, hint=None):
     text, offset, line = locate(m)
-    work = Path(tempfile.mkdtemp(dir=scratch, prefix=m["id"] + "-"))
-    shutil.copytree(ROOT / "src", work / "src", ignore=shutil.ignore_patterns("__pycache__"))
+    # a fixed folder per worker, and the package copied with its time stamps and __pycache__:
+    # compiled caches (numba's) stay valid for every file but the mutated one
+    work = slots.get()
+    try:
+        return _mutate_in(work, m, text, offset, line, hint)
+    finally:
+        slots.put(work)
+
+
+def _mutate_in(work, m, text, offset, line, hint):
+    shutil.rmtree(work / "src", ignore_errors=True)
+    shutil.copytree(ROOT / "src", work / "src", symlinks=True)
     mutated = text[:offset] + m["replace"] + text[offset + len(m["find"]):]
     (work / m["file"]).write_text(mutated)
     outcome = "passed"
@@ -127,7 +139,6 @@ def mutate_and_run(m, scratch, hint=None):
             outcome = "passed"
     if outcome == "passed":
         outcome, killer, log, seconds = run_tests(work / "src", m["tests"], work / "junit.xml")
-    shutil.rmtree(work, ignore_errors=True)
     killed = outcome != "passed"
     return {"id": m["id"], "module": m["module"], "file": m["file"], "line": line,
             "kind": m["kind"], "what": m["what"], "find": m["find"], "replace": m["replace"],
@@ -167,9 +178,13 @@ def main():
 
         start = time.monotonic()
         results = []
+        slots = queue.Queue()
+        for k in range(args.jobs):
+            (Path(scratch) / f"worker-{k}").mkdir()
+            slots.put(Path(scratch) / f"worker-{k}")
         with ThreadPoolExecutor(max_workers=args.jobs) as pool:
             hints = previous_killers(args.report)
-            futures = [pool.submit(mutate_and_run, m, scratch, hints.get(m["id"]))
+            futures = [pool.submit(mutate_and_run, m, slots, hints.get(m["id"]))
                        for m in selected]
             for fut in futures:
                 res, log, seconds = fut.result()
