@@ -23,14 +23,28 @@ from dataclasses import dataclass
 import numpy as np
 
 from .errors import (
+    ArgumentTypeError,
     CovarianceError,
     DegenerateGeometryError,
     InsufficientDataError,
+    InvalidValueError,
+    NotARotationError,
     ShapeError,
 )
 from .ghm import gauss_helmert
 from .lie import procrustes_rotation, skew, so3_exp
-from .validation import check_covariance, check_finite, check_matrices, check_vectors
+from .validation import (
+    check_batch,
+    check_covariance,
+    check_finite,
+    check_integer,
+    check_matrices,
+    check_point_configuration,
+    check_positive,
+    check_rng,
+    check_rotation,
+    check_vectors,
+)
 
 __all__ = [
     "CentroidPlane",
@@ -64,7 +78,18 @@ __all__ = [
     "motion_from_planes",
     "perturb_centroid_planes",
     "transform_planes",
+    "patch_insertion_test",
+    "motion_from_planes_direct",
 ]
+
+_EPS = np.finfo(float).eps
+#: Relative size below which a singular value (of unit normals, of conditioned plane
+#: coordinates, of a moment matrix) counts as zero: the configuration is degenerate.
+_RTOL_DEGENERATE = 1e-10
+
+
+def _dot(a, b):
+    return np.einsum("...i,...i->...", a, b)
 
 
 # ----------------------------------------------------------------------------------------------
@@ -82,12 +107,18 @@ class CentroidPlane:
     Q : ndarray (..., 3, 3)
         Rotation ``[q1, q2, N]``; ``q1`` the major in-plane axis (6.3)-(6.4).
     var : ndarray (..., 3)
-        ``[sigma_q^2, sigma_phi^2, sigma_psi^2]`` (6.9).
+        ``[sigma_q^2, sigma_phi^2, sigma_psi^2]`` (6.9), non-negative.
     eigenvalues : ndarray (..., 3) or None
         Eigenvalues ``lambda_1 >= lambda_2 >= lambda_3`` of the weighted moment matrix (6.18),
         when the plane was fitted to points.
     count : ndarray (...) or None
         Number I of points.
+
+    Raises
+    ------
+    ShapeError, NonFiniteError, NotARotationError, InvalidValueError
+        On construction, for a centroid that is not a 3-vector, a ``Q`` that is not a rotation,
+        or negative variances.
     """
 
     X0: np.ndarray
@@ -95,6 +126,15 @@ class CentroidPlane:
     var: np.ndarray
     eigenvalues: object = None
     count: object = None
+
+    def __post_init__(self):
+        self.X0 = check_vectors(self.X0, 3, "X0")
+        self.Q = check_rotation(self.Q, "Q", atol=1e-6)
+        self.var = check_vectors(self.var, 3, "var")
+        if np.any(self.var < 0):
+            raise InvalidValueError(f"the variances var must be non-negative, got "
+                                    f"{np.min(self.var):.3g}")
+        check_batch(X0=(self.X0, 1), Q=(self.Q, 2), var=(self.var, 1))
 
     @property
     def normal(self):
@@ -104,7 +144,7 @@ class CentroidPlane:
     @property
     def distance(self):
         """``D = N^T X0``, distance of the plane from the origin (6.5)."""
-        return np.einsum("...i,...i->...", self.normal, self.X0)
+        return _dot(self.normal, self.X0)
 
     @property
     def A(self):
@@ -132,7 +172,22 @@ _MOMENT_EXPONENTS = np.array([
     (2, 0, 0), (1, 1, 0), (1, 0, 1), (0, 2, 0), (0, 1, 1), (0, 0, 2)])
 
 
-def plane_moments(X, weights=None):
+def _weights(weights, shape):
+    """Point weights broadcast to ``shape`` (default 1), non-negative and finite."""
+    if weights is None:
+        return np.ones(shape)
+    w = check_finite(weights, "weights")
+    try:
+        w = np.broadcast_to(w, shape)
+    except ValueError:
+        raise ShapeError(f"weights of shape {w.shape} do not match the points, shape "
+                         f"{shape}") from None
+    if np.any(w < 0):
+        raise InvalidValueError(f"weights must be non-negative, got {np.min(w):.3g}")
+    return w
+
+
+def plane_moments(X, weights=None, origin=None):
     """Non-central weighted moments of a point set and the number of points, (6.27)-(6.38).
 
     Parameters
@@ -141,6 +196,11 @@ def plane_moments(X, weights=None):
         Points.
     weights : ndarray (..., I) or float, optional
         ``w_i = 1 / sigma_i^2`` of isotropic points (6.19); default 1.
+    origin : ndarray (..., 3), optional
+        Point the moments refer to (default the origin): the moments of ``X - origin``. Moments
+        are additive only if they refer to the same point; refer them to a point near the data
+        (note 6, remark 4 after (6.107)): the central moment matrix is computed from them by a
+        difference, which loses the digits of ``|X0 - origin|^2 / spread^2``.
 
     Returns
     -------
@@ -151,30 +211,54 @@ def plane_moments(X, weights=None):
     X = check_vectors(X, 3, "X")
     if X.ndim < 2:
         raise ShapeError(f"X must have shape (..., I, 3), got {X.shape}")
-    w = np.ones(X.shape[:-1]) if weights is None else np.broadcast_to(
-        check_finite(weights, "weights"), X.shape[:-1])
-    if np.any(w < 0):
-        raise ValueError("weights must be non-negative")
-    e = _MOMENT_EXPONENTS
-    mono = np.prod(X[..., None, :] ** e, axis=-1)                     # (..., I, 10)
+    if X.shape[-2] == 0:
+        raise InsufficientDataError("X holds no points")
+    if origin is not None:
+        origin = check_vectors(origin, 3, "origin")
+        check_batch(X=(X, 2), origin=(origin, 1))
+        X = X - origin[..., None, :]
+    w = _weights(weights, X.shape[:-1])
+    mono = np.prod(X[..., None, :] ** _MOMENT_EXPONENTS, axis=-1)        # (..., I, 10)
     m = np.einsum("...i,...ik->...k", w, mono)
-    count = np.full(X.shape[:-2] + (1,), float(X.shape[-2]))
+    count = np.full(m.shape[:-1] + (1,), float(X.shape[-2]))
     return np.concatenate([m, count], axis=-1)
 
 
-def _moment_matrix(m):
-    """Central, *unnormalized* moment matrix ``sum w (X - X0)(X - X0)^T`` (6.18) from moments."""
-    m000 = m[..., 0]
-    X0 = m[..., 1:4] / m000[..., None]
-    second = np.stack([
-        np.stack([m[..., 4], m[..., 5], m[..., 6]], -1),
-        np.stack([m[..., 5], m[..., 7], m[..., 8]], -1),
-        np.stack([m[..., 6], m[..., 8], m[..., 9]], -1)], -2)
-    M = second - m000[..., None, None] * X0[..., :, None] * X0[..., None, :]
-    return X0, M
+def _second_moment_matrix(m):
+    return np.stack([np.stack([m[..., 4], m[..., 5], m[..., 6]], -1),
+                     np.stack([m[..., 5], m[..., 7], m[..., 8]], -1),
+                     np.stack([m[..., 6], m[..., 8], m[..., 9]], -1)], -2)
 
 
-def centroid_from_moments(m, estimate_variance=False):
+def _centroid_form(X0, M, m000, count, estimate_variance, floor):
+    """Centroid form from the centroid, the central unnormalized moment matrix ``M`` (6.18),
+    ``m000 = sum w`` and the count; ``floor`` the rounding error of ``M`` (absolute)."""
+    if np.any(count < 3):
+        raise InsufficientDataError("a plane needs at least 3 points with positive weight")
+    if estimate_variance and np.any(count < 4):
+        raise InsufficientDataError("estimating the variance needs redundancy I - 3 > 0")
+    lam, V = np.linalg.eigh(M)
+    lam = lam[..., ::-1]
+    V = V[..., ::-1]
+    scale = np.maximum(lam[..., 0], np.finfo(float).tiny)
+    if np.any(lam[..., 1] <= _RTOL_DEGENERATE * scale):
+        raise DegenerateGeometryError("the points are collinear or coincide (second eigenvalue "
+                                      "of the moment matrix is zero relative to the first): the "
+                                      "plane normal is undetermined")
+    if np.any(lam[..., 1] - lam[..., 2] <= 1e6 * floor):
+        raise DegenerateGeometryError(
+            "the two smallest eigenvalues of the moment matrix agree to within 1e6 times its "
+            "rounding error: the normal is undetermined (points not near a plane, or moments "
+            "about an origin far from the points: give plane_moments an origin near them)")
+    lam = np.maximum(lam, 0.0)
+    V = V * np.sign(np.linalg.det(V))[..., None, None]            # right-handed frame
+    var = np.stack([1.0 / m000, 1.0 / lam[..., 0], 1.0 / lam[..., 1]], -1)
+    if estimate_variance:
+        var = var * (lam[..., 2] / (count - 3))[..., None]                # (6.26)
+    return CentroidPlane(X0=X0, Q=V, var=var, eigenvalues=lam, count=count)
+
+
+def centroid_from_moments(m, estimate_variance=False, origin=None):
     """Centroid form of the best fitting plane from the moments, the map ``c(m)`` of (6.50).
 
     The plane passes through the weighted centroid ``X0 = m_{100..001}/m000`` (6.40)-(6.42);
@@ -196,6 +280,8 @@ def centroid_from_moments(m, estimate_variance=False):
     m : ndarray (..., 11)
         Output of :func:`plane_moments` (possibly summed over patches).
     estimate_variance : bool
+    origin : ndarray (..., 3), optional
+        The point the moments refer to (as given to :func:`plane_moments`).
 
     Returns
     -------
@@ -207,30 +293,25 @@ def centroid_from_moments(m, estimate_variance=False):
         Fewer than 3 points, or fewer than 4 with ``estimate_variance`` (redundancy I - 3).
     DegenerateGeometryError
         Collinear points (``lambda_2 = 0``): the normal is not defined.
+    InvalidValueError
+        Moments that are not moments of a point set (negative weight sum or second moments),
+        or that lost the digits of the normal (origin far from the points).
     """
     m = check_vectors(m, 11, "m")
     count = m[..., 10]
-    if np.any(count < 3) or np.any(m[..., 0] <= 0):
-        raise InsufficientDataError("a plane needs at least 3 points with positive weight")
-    if estimate_variance and np.any(count < 4):
-        raise InsufficientDataError("estimating the variance needs redundancy I - 3 > 0")
-    X0, M = _moment_matrix(m)
-    lam, V = np.linalg.eigh(M)
-    lam = lam[..., ::-1]
-    V = V[..., ::-1]
-    scale = np.maximum(lam[..., :1], np.finfo(float).tiny)
-    if np.any(lam[..., 1] <= 1e-12 * scale[..., 0]):
-        raise DegenerateGeometryError("the points are collinear (second eigenvalue of the moment "
-                                      "matrix is zero): the plane normal is undetermined")
-    lam = np.maximum(lam, 0.0)
-    # right-handed frame
-    det = np.linalg.det(V)
-    V = V.copy()
-    V[..., :, 0] *= np.sign(det)[..., None]
-    var = np.stack([1.0 / m[..., 0], 1.0 / lam[..., 0], 1.0 / lam[..., 1]], -1)
-    if estimate_variance:
-        var = var * (lam[..., 2] / (count - 3))[..., None]
-    return CentroidPlane(X0=X0, Q=V, var=var, eigenvalues=lam, count=count)
+    if np.any(count != np.round(count)) or np.any(count < 0):
+        raise InvalidValueError("the last entry of m must be the number of points (an integer)")
+    if np.any(m[..., 0] <= 0):
+        raise InsufficientDataError("the weight sum m000 must be positive (no weighted points)")
+    if np.any(m[..., [4, 7, 9]] < 0):
+        raise InvalidValueError("second moments m200, m020, m002 must be non-negative")
+    m000 = np.maximum(m[..., 0], np.finfo(float).tiny)
+    Xc = m[..., 1:4] / m000[..., None]
+    second = _second_moment_matrix(m)
+    M = second - m000[..., None, None] * Xc[..., :, None] * Xc[..., None, :]
+    floor = 16 * _EPS * (m[..., 4] + m[..., 7] + m[..., 9])
+    X0 = Xc if origin is None else Xc + check_vectors(origin, 3, "origin")
+    return _centroid_form(X0, M, m[..., 0], count, estimate_variance, floor)
 
 
 def fit_plane_isotropic(X, sigma=None, estimate_variance=False):
@@ -238,14 +319,28 @@ def fit_plane_isotropic(X, sigma=None, estimate_variance=False):
 
     ``X`` (..., I, 3); ``sigma`` scalar or (..., I) standard deviations (default 1), weights
     ``1/sigma^2`` (6.19). Returns :class:`CentroidPlane` (see :func:`centroid_from_moments`).
+    The moment matrix (6.18) is formed from the coordinates *centred* at the weighted centroid,
+    so the fit does not depend on where the origin is (moments about a distant origin would
+    lose the normal in the difference (6.43)-(6.49)).
     """
+    X = check_vectors(X, 3, "X")
+    if X.ndim < 2:
+        raise ShapeError(f"X must have shape (..., I, 3), got {X.shape}")
+    if X.shape[-2] < 3:
+        raise InsufficientDataError(f"a plane needs at least 3 points, got {X.shape[-2]}")
     w = None
     if sigma is not None:
-        s = check_finite(sigma, "sigma")
-        if np.any(s <= 0):
-            raise ValueError("sigma must be positive")
-        w = 1.0 / s**2
-    return centroid_from_moments(plane_moments(X, w), estimate_variance)
+        w = 1.0 / check_positive(sigma, "sigma") ** 2
+    w = _weights(w, X.shape[:-1])
+    m000 = w.sum(-1)
+    if np.any(m000 <= 0):
+        raise InsufficientDataError("all weights are zero")
+    X0 = np.einsum("...i,...ij->...j", w, X) / m000[..., None]
+    d = X - X0[..., None, :]
+    M = np.einsum("...i,...ij,...ik->...jk", w, d, d, optimize=True)
+    count = np.broadcast_to(np.count_nonzero(w > 0, axis=-1).astype(float), m000.shape)
+    floor = 16 * _EPS * np.trace(M, axis1=-2, axis2=-1)
+    return _centroid_form(X0, M, m000, count, estimate_variance, floor)
 
 
 def centroid_jacobian(Q):
@@ -254,12 +349,20 @@ def centroid_jacobian(Q):
     Maps the reduced parameters ``dA° = [dq, dN_1', dN_2']`` to ``[dX0; dN]`` (6.10); its
     transpose is the inverse relation (6.14) (``J_r^T J_r = I_3``).
     """
-    Q = check_matrices(Q, (3, 3), "Q")
+    Q = check_rotation(Q, "Q", atol=1e-6)
     J = np.zeros(Q.shape[:-2] + (6, 3))
     J[..., :3, 0] = Q[..., :, 2]
     J[..., 3:, 1] = Q[..., :, 0]
     J[..., 3:, 2] = Q[..., :, 1]
     return J
+
+
+def _check_var(var, name="var"):
+    var = check_vectors(var, 3, name)
+    if np.any(var < 0):
+        raise InvalidValueError(f"the variances {name} must be non-negative, got "
+                                f"{np.min(var):.3g}")
+    return var
 
 
 def centroid_covariance(Q, var):
@@ -269,8 +372,9 @@ def centroid_covariance(Q, var):
     sigma_psi^2 q2 q2^T`` (6.13), ``Sigma_X0N = 0``.
     """
     J = centroid_jacobian(Q)
-    var = check_vectors(var, 3, "var")
-    return np.einsum("...ik,...k,...jk->...ij", J, var, J)
+    var = _check_var(var)
+    check_batch(Q=(J, 2), var=(var, 1))
+    return (J * var[..., None, :]) @ np.swapaxes(J, -1, -2)
 
 
 def reduced_deviation(plane, X0, N):
@@ -280,24 +384,33 @@ def reduced_deviation(plane, X0, N):
     ``N`` is first given the sign of the reference normal (a plane has two normals). Returns
     (..., 3): ``[q3^T (X0 - X0_ref), q1^T N, q2^T N]``; their covariance is ``Diag(var)`` (6.15).
     """
+    if not isinstance(plane, CentroidPlane):
+        raise ArgumentTypeError(f"plane must be a CentroidPlane, got {type(plane).__name__}")
     X0 = check_vectors(X0, 3, "X0")
     N = check_vectors(N, 3, "N")
+    check_batch(X0=(X0, 1), N=(N, 1), plane=(plane.X0, 1))
     Q = plane.Q
-    s = np.sign(np.einsum("...i,...i->...", N, Q[..., :, 2]))
+    s = np.sign(_dot(N, Q[..., :, 2]))
     s = np.where(s == 0, 1.0, s)
     N = N * s[..., None]
     d = X0 - plane.X0
-    return np.stack([np.einsum("...i,...i->...", Q[..., :, 2], d),
-                     np.einsum("...i,...i->...", Q[..., :, 0], N),
-                     np.einsum("...i,...i->...", Q[..., :, 1], N)], -1)
+    return np.stack([_dot(Q[..., :, 2], d), _dot(Q[..., :, 0], N), _dot(Q[..., :, 1], N)], -1)
+
+
+def _check_normal(N, name="N"):
+    N = check_vectors(N, 3, name)
+    if np.any(np.linalg.norm(N, axis=-1) == 0):
+        raise DegenerateGeometryError(f"{name} has a zero normal vector")
+    return N
 
 
 def homogeneous_from_centroid(X0, N):
     """``A = [N; -N^T X0]`` (6.5), (6.17)."""
     X0 = check_vectors(X0, 3, "X0")
-    N = check_vectors(N, 3, "N")
-    D = np.einsum("...i,...i->...", N, X0)
-    return np.concatenate([N, -D[..., None]], -1)
+    N = _check_normal(N)
+    B = check_batch(X0=(X0, 1), N=(N, 1))
+    D = _dot(N, X0)
+    return np.concatenate([np.broadcast_to(N, B + (3,)), -D[..., None]], -1)
 
 
 def homogeneous_covariance(X0, Q, var):
@@ -307,9 +420,11 @@ def homogeneous_covariance(X0, Q, var):
     and ``sigma_D^2 = X0^T Sigma_NN X0 + sigma_q^2`` (book {eq}`plane-eq-cov-homogeneous`).
     """
     X0 = check_vectors(X0, 3, "X0")
-    Q = check_matrices(Q, (3, 3), "Q")
+    Q = check_rotation(Q, "Q", atol=1e-6)
+    var = _check_var(var)
+    B = check_batch(X0=(X0, 1), Q=(Q, 2), var=(var, 1))
     N = Q[..., :, 2]
-    J = np.zeros(np.broadcast_shapes(X0.shape[:-1], Q.shape[:-2]) + (4, 6))
+    J = np.zeros(B + (4, 6))
     J[..., :3, 3:] = np.eye(3)
     J[..., 3, :3] = -N
     J[..., 3, 3:] = -X0
@@ -334,17 +449,27 @@ def centroid_from_homogeneous(A, cov_A, rtol=1e-10):
     ----------
     A : ndarray (..., 4)
     cov_A : ndarray (..., 4, 4), symmetric positive semidefinite, rank 3 after normalization
+    rtol : float
+        Relative size below which the second eigenvalue of ``Sigma_NN`` counts as zero.
+
+    Raises
+    ------
+    DegenerateGeometryError
+        A plane at infinity (``N = 0`` relative to ``|A|``).
+    CovarianceError
+        ``Sigma_NN`` not of rank 2 (the normal is not uncertain in two directions).
     """
     A = check_vectors(A, 4, "A")
     cov = check_covariance(cov_A, 4, "cov_A", semidefinite=True)
+    check_batch(A=(A, 1), cov_A=(cov, 2))
     n = np.linalg.norm(A[..., :3], axis=-1)
-    if np.any(n < 1e-12):
+    if np.any(n <= 1e-12 * np.linalg.norm(A, axis=-1)) or np.any(n == 0):
         raise DegenerateGeometryError("the plane is at infinity (normal of length zero)")
     An = A / n[..., None]
     N = An[..., :3]
     # Jacobian of the Euclidean normalization A / |A_h|
-    J = np.eye(4) / n[..., None, None] - An[..., :, None] * N[..., None, :] @ np.concatenate(
-        [np.eye(3), np.zeros((3, 1))], -1) / n[..., None, None]
+    P = np.concatenate([np.eye(3), np.zeros((3, 1))], -1)
+    J = (np.eye(4) - An[..., :, None] * (N @ P)[..., None, :]) / n[..., None, None]
     C = J @ cov @ np.swapaxes(J, -1, -2)
     S_NN = C[..., :3, :3]
     S_ND = -C[..., :3, 3]
@@ -355,15 +480,15 @@ def centroid_from_homogeneous(A, cov_A, rtol=1e-10):
         raise CovarianceError("Sigma_NN must have rank 2 (uncertain normal in both directions)")
     # q1: direction of the smallest normal variance (the major axis of a fitted point cloud)
     q1 = V[..., :, 1]
-    q1 = q1 - np.einsum("...i,...i->...", q1, N)[..., None] * N
-    q1 /= np.linalg.norm(q1, axis=-1, keepdims=True)
+    q1 = q1 - _dot(q1, N)[..., None] * N
+    q1 = q1 / np.linalg.norm(q1, axis=-1, keepdims=True)
     q2 = np.cross(N, q1)
     Q = np.stack([q1, q2, N], -1)
     pinv = (q1[..., :, None] * q1[..., None, :] / lam[..., 1, None, None]
             + q2[..., :, None] * q2[..., None, :] / lam[..., 2, None, None])
     M = np.einsum("...ij,...j->...i", pinv, S_ND)
     X0 = D[..., None] * N + M
-    var_q = var_D - np.einsum("...i,...i->...", S_ND, M)
+    var_q = np.maximum(var_D - _dot(S_ND, M), 0.0)
     var = np.stack([var_q, lam[..., 1], lam[..., 2]], -1)
     return CentroidPlane(X0=X0, Q=Q, var=var)
 
@@ -371,17 +496,29 @@ def centroid_from_homogeneous(A, cov_A, rtol=1e-10):
 def sample_plane_points(plane, n_points, extent, sigma, rng, size=()):
     """Points on a plane with isotropic Gaussian noise, for simulations.
 
-    ``plane``: :class:`CentroidPlane` (only ``X0``, ``Q`` used); ``extent`` = (a, b): points
-    uniform in ``[-a, a] x [-b, b]`` along ``q1``, ``q2`` (recentred so their mean is ``X0``
-    exactly); ``sigma`` noise standard deviation; ``size`` leading Monte Carlo axes.
+    ``plane``: :class:`CentroidPlane` (only ``X0``, ``Q`` used, no batch axes); ``extent`` =
+    (a, b): points uniform in ``[-a, a] x [-b, b]`` along ``q1``, ``q2`` (recentred so their mean
+    is ``X0`` exactly); ``sigma`` noise standard deviation; ``size`` leading Monte Carlo axes.
 
     Returns ``(X_true (n, 3), X (*size, n, 3))``.
     """
+    if not isinstance(plane, CentroidPlane):
+        raise ArgumentTypeError(f"plane must be a CentroidPlane, got {type(plane).__name__}")
+    if plane.X0.shape != (3,):
+        raise ShapeError("sample_plane_points needs a single plane (no batch axes)")
+    n_points = check_integer(n_points, "n_points", minimum=3)
+    extent = check_vectors(extent, 2, "extent")
+    if extent.shape != (2,) or np.any(extent <= 0):
+        raise InvalidValueError(f"extent must be two positive half-widths, got {extent}")
+    sigma = check_positive(sigma, "sigma", allow_zero=True)
+    check_rng(rng)
+    size = (size,) if np.isscalar(size) else tuple(size)
+    for s in size:
+        check_integer(s, "size", minimum=0)
     a, b = extent
     u = rng.uniform(-1, 1, (n_points, 2)) * np.array([a, b])
     u -= u.mean(0)
     X_true = plane.X0 + u[:, :1] * plane.Q[:, 0] + u[:, 1:] * plane.Q[:, 1]
-    size = (size,) if np.isscalar(size) else tuple(size)
     X = X_true + sigma * rng.standard_normal(size + (n_points, 3))
     return X_true, X
 
@@ -394,14 +531,16 @@ def plane_null_basis(A):
     """Orthonormal basis ``J_r(A)`` (..., 4, 3) of the tangent space ``null(A^T)`` of a unit
     4-vector (used for the reduced, minimal update of a spherically normalized plane)."""
     A = check_vectors(A, 4, "A")
-    a = A / np.linalg.norm(A, axis=-1, keepdims=True)
+    nrm = np.linalg.norm(A, axis=-1, keepdims=True)
+    if np.any(nrm == 0):
+        raise DegenerateGeometryError("A is the zero vector: it represents no plane")
+    a = A / nrm
     # Householder reflection mapping e_k to a (k the largest component for stability)
     k = np.argmax(np.abs(a), axis=-1)
     e = np.eye(4)[k]
     s = np.where(np.take_along_axis(a, k[..., None], -1)[..., 0] >= 0, 1.0, -1.0)
     v = a + s[..., None] * e
-    H = np.eye(4) - 2 * v[..., :, None] * v[..., None, :] / np.einsum("...i,...i->...", v, v)[
-        ..., None, None]
+    H = np.eye(4) - 2 * v[..., :, None] * v[..., None, :] / _dot(v, v)[..., None, None]
     # columns of H other than k span a-perp
     idx = np.argsort(np.arange(4) == k[..., None], axis=-1, kind="stable")[..., :3]
     return np.take_along_axis(H, idx[..., None, :], axis=-1)
@@ -413,12 +552,18 @@ def conditioning_matrix(X):
 
     ``mu`` is the mean point, ``s = sqrt(tr(Cov_emp(X)) / 3)`` the RMS spread per coordinate.
     Points transform as ``X^c = M X``, planes contragrediently, ``A = M^T A^c`` (corrected (7.10)).
+
+    Raises
+    ------
+    DegenerateGeometryError
+        If all points coincide (scale-free: relative to the precision of their coordinates).
     """
     X = check_vectors(X, 3, "X")
+    if X.ndim < 2:
+        raise ShapeError(f"X must have shape (..., I, 3), got {X.shape}")
+    check_point_configuration(X, 1, "X")
     mu = X.mean(-2)
     s = np.sqrt(np.mean(np.sum((X - mu[..., None, :]) ** 2, -1), -1) / 3)
-    if np.any(s <= 0):
-        raise DegenerateGeometryError("all points coincide")
     M = np.zeros(X.shape[:-2] + (4, 4))
     M[..., :3, :3] = np.eye(3) / s[..., None, None]
     M[..., :3, 3] = -mu / s[..., None]
@@ -434,8 +579,9 @@ class PlaneFit:
     joint covariance (..., 4K, 4K), rank 3K (theoretical, computed with the given covariance),
     ``sigma0_sq`` variance factor ``Omega / R``, ``redundancy`` R = I - 3K, ``ghm`` the raw
     :class:`pcvnotes.ghm.GHMResult` in conditioned coordinates, ``M`` conditioning matrix,
-    ``w_g`` (..., I) weights ``1 / (A^T Sigma_ii A)`` of the constraints (diagonal of ``W_gg``
-    inverse) and ``c_g`` (..., I) contradictions ``-X_i^T A_hat`` at the observed points.
+    ``var_g`` (..., I) variances ``A^T Sigma_ii A`` of the constraints (inverse diagonal
+    of ``W_gg`` for independent points) and ``c_g`` (..., I) contradictions ``-X_i^T A_hat`` at
+    the observed points.
     """
 
     A: np.ndarray
@@ -449,14 +595,39 @@ class PlaneFit:
 
 
 def _unit_update(K):
+    """The minimal update (7.17) ``A := N(A + J_r(A) dA_r)`` of K spherically normalized planes."""
     def update(x, dx):
         x = x.reshape(x.shape[:-1] + (K, 4))
         d = dx.reshape(dx.shape[:-1] + (K, 3))
         J = plane_null_basis(x)
-        xn = x + np.einsum("...ij,...j->...i", J, d)
-        xn /= np.linalg.norm(xn, axis=-1, keepdims=True)
+        xn = x + (J @ d[..., None])[..., 0]
+        xn = xn / np.linalg.norm(xn, axis=-1, keepdims=True)
         return xn.reshape(xn.shape[:-2] + (4 * K,))
     return update
+
+
+def _check_labels(labels, I):
+    if labels is None:
+        return np.zeros(I, dtype=int)
+    raw = np.asarray(labels)
+    if raw.dtype.kind not in "biuf":
+        raise ArgumentTypeError(f"labels must be integers, got dtype {raw.dtype}")
+    lab = check_finite(raw, "labels")
+    if lab.shape != (I,):
+        raise ShapeError(f"labels must have shape ({I},), one plane index per point, got "
+                         f"{lab.shape}")
+    if np.any(lab != np.round(lab)):
+        raise InvalidValueError("labels must be integer plane indices 0..K-1 (got fractions)")
+    if np.any(lab < 0):
+        raise InvalidValueError("labels must be non-negative plane indices")
+    return lab.astype(int)
+
+
+def _precision_floor_tol(tol, Xc, cov_c):
+    """``tol`` raised to the rounding floor of the convergence test (in units of sigma)."""
+    sig_min = np.sqrt(np.min(np.diagonal(cov_c)))
+    scale = max(1.0, float(np.max(np.abs(Xc))))
+    return max(float(tol), 1e3 * _EPS * np.sqrt(Xc.shape[-2]) * scale / sig_min)
 
 
 def fit_planes_correlated(X, cov, labels=None, A0=None, condition=True, tol=1e-10, maxiter=30):
@@ -482,6 +653,9 @@ def fit_planes_correlated(X, cov, labels=None, A0=None, condition=True, tol=1e-1
         with unit covariance (Sect. 7.3.3).
     condition : bool
         Condition coordinates (7.7)-(7.9) with the mean and spread of all points.
+    tol : float
+        Convergence threshold on the corrections in units of their standard deviations; raised
+        to the rounding floor of the data where it lies below it.
 
     Returns
     -------
@@ -491,61 +665,74 @@ def fit_planes_correlated(X, cov, labels=None, A0=None, condition=True, tol=1e-1
     ------
     InsufficientDataError
         A plane with fewer than 3 points, or redundancy I - 3K < 0.
+    DegenerateGeometryError
+        The points of a plane are collinear or coincide (scale-free test).
     """
     X = check_vectors(X, 3, "X")
     if X.ndim < 2:
         raise ShapeError(f"X must have shape (..., I, 3), got {X.shape}")
     B, I = X.shape[:-2], X.shape[-2]
-    labels = np.zeros(I, dtype=int) if labels is None else np.asarray(labels, dtype=int)
-    if labels.shape != (I,) or labels.min() < 0:
-        raise ShapeError("labels must be I non-negative integers")
+    if I == 0:
+        raise InsufficientDataError("X holds no points")
+    labels = _check_labels(labels, I)
     K = int(labels.max()) + 1
     counts = np.bincount(labels, minlength=K)
     if np.any(counts < 3):
         raise InsufficientDataError(f"each plane needs at least 3 points, got counts {counts}")
+    tol = check_positive(tol, "tol")
+    maxiter = check_integer(maxiter, "maxiter", minimum=1)
     cov = check_finite(cov, "cov")
     if cov.shape == (I, 3, 3):
-        full = np.zeros((3 * I, 3 * I))
-        for i in range(3):
-            for j in range(3):
-                full[i::3, j::3] = np.diag(cov[:, i, j])
-        cov = full
+        full = np.zeros((I, 3, I, 3))
+        full[np.arange(I), :, np.arange(I), :] = cov
+        cov = full.reshape(3 * I, 3 * I)
     if cov.shape != (3 * I, 3 * I):
         raise ShapeError(f"cov must have shape ({3 * I}, {3 * I}) or ({I}, 3, 3), got {cov.shape}")
     cov = check_covariance(cov, 3 * I, "cov")
+    members = [labels == k for k in range(K)]
+    for k, sel in enumerate(members):
+        check_point_configuration(X[..., sel, :], 2, f"points of plane {k}")
     if condition:
-        Xall = X.reshape((-1, 3)) if B else X
-        M = conditioning_matrix(Xall.reshape(-1, 3))
+        M = conditioning_matrix(X.reshape((-1, 3))[None])[0]
     else:
         M = np.eye(4)
     s = 1.0 / M[0, 0]
-    Xc = (X + M[:3, 3] * s) / s
+    mu = -M[:3, 3] * s
+    Xc = (X - mu) / s
     cov_c = cov / s**2
+    tol = _precision_floor_tol(tol, Xc, cov_c)
     Xh = np.concatenate([Xc, np.ones(Xc.shape[:-1] + (1,))], -1)
     onehot = np.eye(K)[labels]                                    # (I, K)
     if A0 is None:
         A0c = np.empty(B + (K, 4))
-        for k in range(K):                                        # loop over planes, not points
-            _, _, Vt = np.linalg.svd(Xh[..., labels == k, :])
+        for k, sel in enumerate(members):                         # loop over planes, not points
+            _, _, Vt = np.linalg.svd(Xh[..., sel, :])
             A0c[..., k, :] = Vt[..., -1, :]
     else:
-        A0 = check_vectors(A0, 4, "A0").reshape(B + (K, 4))
-        A0c = np.einsum("ij,...kj->...ki", np.linalg.inv(M.T), A0)   # A^c = M^{-T} A
-        A0c /= np.linalg.norm(A0c, axis=-1, keepdims=True)
+        A0 = check_vectors(A0, 4, "A0")
+        try:
+            A0 = np.broadcast_to(A0, B + (K, 4))
+        except ValueError:
+            raise ShapeError(f"A0 must have shape (..., {K}, 4), got {A0.shape}") from None
+        if np.any(np.linalg.norm(A0, axis=-1) == 0):
+            raise DegenerateGeometryError("A0 contains a zero vector")
+        # A^c = M^{-T} A with M^{-T} = [[s I, 0], [mu^T, 1]]
+        A0c = np.concatenate([s * A0[..., :3], (A0[..., :3] @ mu + A0[..., 3])[..., None]], -1)
+        A0c = A0c / np.linalg.norm(A0c, axis=-1, keepdims=True)
 
     def planes_of(x):
         return x.reshape(x.shape[:-1] + (K, 4))[..., labels, :]   # (..., I, 4)
 
     def g(x, y):
         Ai = planes_of(x)
-        return (np.einsum("...ij,...ij->...i", y, Ai[..., :3]) + Ai[..., 3])[..., None]
+        return (_dot(y, Ai[..., :3]) + Ai[..., 3])[..., None]
 
     def jac_x(x, y):
         Ak = x.reshape(x.shape[:-1] + (K, 4))
         Jk = plane_null_basis(Ak)                                 # (..., K, 4, 3)
         yh = np.concatenate([y, np.ones(y.shape[:-1] + (1,))], -1)
-        row = np.einsum("...ia,...iab->...ib", yh, Jk[..., labels, :, :])   # (..., I, 3)
-        out = np.einsum("...ib,ik->...ikb", row, onehot).reshape(row.shape[:-1] + (3 * K,))
+        row = (yh[..., None, :] @ Jk[..., labels, :, :])[..., 0, :]          # (..., I, 3)
+        out = (row[..., :, None, :] * onehot[:, :, None]).reshape(row.shape[:-1] + (3 * K,))
         return out[..., None, :]
 
     def jac_y(x, y):
@@ -564,17 +751,16 @@ def fit_planes_correlated(X, cov, labels=None, A0=None, condition=True, tol=1e-1
     Au = np.einsum("ji,...kj->...ki", M, Ac)
     nrm = np.linalg.norm(Au, axis=-1, keepdims=True)
     A = Au / nrm
-    Jn = (np.eye(4) - A[..., :, None] * A[..., None, :]) / nrm[..., None] @ M.T   # (*B,K,4,4)
+    Jn = (np.eye(4) - A[..., :, None] * A[..., None, :]) / nrm[..., None] @ M.T   # (...,K,4,4)
     Jbig2 = np.zeros(B + (4 * K, 4 * K))
     for k in range(K):
         Jbig2[..., 4 * k:4 * k + 4, 4 * k:4 * k + 4] = Jn[..., k, :, :]
     cov_A = Jbig2 @ cov_c_A @ np.swapaxes(Jbig2, -1, -2)
     # contradictions at the observed points and their variances, in original coordinates
-    Xh0 = np.concatenate([X, np.ones(X.shape[:-1] + (1,))], -1)
     Ai = A[..., labels, :]
-    c_g = -np.einsum("...ij,...ij->...i", Xh0, Ai)
+    c_g = -(_dot(X, Ai[..., :3]) + Ai[..., 3])
     blocks = cov.reshape(I, 3, I, 3)[np.arange(I), :, np.arange(I), :]      # (I, 3, 3)
-    var_g = np.einsum("...ia,iab,...ib->...i", Ai[..., :3], blocks, Ai[..., :3])
+    var_g = _dot((Ai[..., None, :3] @ blocks)[..., 0, :], Ai[..., :3])
     if K == 1:
         A = A[..., 0, :]
     return PlaneFit(A=A, cov_A=cov_A, sigma0_sq=res.sigma0_sq, redundancy=res.redundancy,
@@ -597,9 +783,11 @@ def fit_plane_correlated(X, cov, A0=None, condition=True, tol=1e-10, maxiter=30)
 
 def similarity_matrix(R, T, lam=1.0):
     """``H = [[lambda R, T], [0, 1]]`` (8.2): points ``X' = lambda R X + T``."""
-    R = check_matrices(R, (3, 3), "R")
+    R = check_rotation(R, "R", atol=1e-6)
     T = check_vectors(T, 3, "T")
-    H = np.zeros(np.broadcast_shapes(R.shape[:-2], T.shape[:-1]) + (4, 4))
+    lam = check_positive(lam, "lam")
+    B = check_batch(R=(R, 2), T=(T, 1), lam=(lam, 0))
+    H = np.zeros(B + (4, 4))
     H[..., :3, :3] = np.asarray(lam)[..., None, None] * R
     H[..., :3, 3] = T
     H[..., 3, 3] = 1.0
@@ -608,10 +796,33 @@ def similarity_matrix(R, T, lam=1.0):
 
 def transform_planes(H, A):
     """Planes mapped by the point transformation ``H``: ``A' = N_e(H^{-T} A)``, Euclideanly
-    normalized (8.1), (8.3). ``A`` (..., I, 4)."""
+    normalized (8.1), (8.3). ``A`` (..., I, 4); ``H`` (..., 4, 4) invertible.
+
+    Raises
+    ------
+    DegenerateGeometryError
+        ``H`` singular (scale-free: its upper left block for an affinity, else the whole matrix
+        after equilibration), or a plane mapped to infinity.
+    """
+    H = check_matrices(H, (4, 4), "H")
     A = check_vectors(A, 4, "A")
-    Ap = np.einsum("...ji,...nj->...ni", np.linalg.inv(H), A)
-    return Ap / np.linalg.norm(Ap[..., :3], axis=-1, keepdims=True)
+    if A.ndim < 2:
+        raise ShapeError(f"A must have shape (..., I, 4), got {A.shape}")
+    check_batch(H=(H, 2), A=(A, 2))
+    aff = np.all(H[..., 3, :3] == 0, axis=-1) & (H[..., 3, 3] != 0)
+    sv3 = np.linalg.svd(H[..., :3, :3], compute_uv=False)
+    rows = np.max(np.abs(H), axis=-1, keepdims=True)
+    sv4 = np.linalg.svd(H / np.where(rows > 0, rows, 1.0), compute_uv=False)
+    singular = np.where(aff, sv3[..., -1] <= _RTOL_DEGENERATE * sv3[..., 0],
+                        sv4[..., -1] <= _RTOL_DEGENERATE * sv4[..., 0])
+    if np.any(singular):
+        raise DegenerateGeometryError("H is singular: it does not map planes to planes")
+    Ht = np.swapaxes(H, -1, -2)
+    Ap = np.swapaxes(np.linalg.solve(Ht, np.swapaxes(A, -1, -2)), -1, -2)
+    n = np.linalg.norm(Ap[..., :3], axis=-1, keepdims=True)
+    if np.any(n <= 1e-12 * np.linalg.norm(Ap, axis=-1, keepdims=True)):
+        raise DegenerateGeometryError("a plane is mapped to the plane at infinity")
+    return Ap / n
 
 
 def _split_similarity(H):
@@ -622,6 +833,69 @@ def _split_similarity(H):
     lam = np.cbrt(np.prod(d, -1))
     R = U @ Vt
     return R, H[..., :3, 3], lam
+
+
+def _euclidean_planes(A, name, min_count=None):
+    """Planes (..., I, 4) Euclideanly normalized (8.3); refuses planes at infinity."""
+    A = check_vectors(A, 4, name)
+    if A.ndim < 2:
+        raise ShapeError(f"{name} must have shape (..., I, 4), got {A.shape}")
+    if min_count is not None and A.shape[-2] < min_count:
+        raise InsufficientDataError(f"{name} needs at least {min_count} planes, got "
+                                    f"{A.shape[-2]}")
+    n = np.linalg.norm(A[..., :3], axis=-1, keepdims=True)
+    if np.any(n <= 1e-12 * np.linalg.norm(A, axis=-1, keepdims=True)) or np.any(n == 0):
+        raise DegenerateGeometryError(f"{name} contains the plane at infinity (zero normal)")
+    return A / n
+
+
+def _plane_frame(A, name):
+    """Conditioning frame of Euclidean planes (..., I, 4) (note 8, Sect. 8.1): the centre ``c``
+    is the point closest to all planes in the least squares sense, the scale ``s`` the RMS
+    distance of ``c`` from the planes; in the frame ``X_c = (X - c) / s`` the planes have
+    distances ``S_c = (S - N^T c) / s`` of RMS 1. Equivariant under motions and changes of unit,
+    so estimates computed in the frames do not depend on the origin or the unit.
+
+    Raises DegenerateGeometryError for coplanar (or parallel) normals, which leave the
+    translation undetermined (Sect. 8.4)."""
+    N, S = A[..., :3], -A[..., 3]
+    NtN = np.swapaxes(N, -1, -2) @ N
+    ev = np.linalg.eigvalsh(NtN)
+    if np.any(ev[..., 0] <= _RTOL_DEGENERATE * ev[..., -1]):
+        raise DegenerateGeometryError(f"the normals of {name} are coplanar or parallel: the "
+                                      "translation is not determined (Sect. 8.4)")
+    c = np.linalg.solve(NtN, (np.swapaxes(N, -1, -2) @ S[..., None]))[..., 0]
+    r = S - _dot(N, c[..., None, :])
+    s = np.sqrt(np.mean(r**2, axis=-1))
+    return c, s, r
+
+
+def _conditioned(A, name, need_scale=True):
+    """Euclidean planes, their frame ``(c, s)`` and the conditioned planes ``[N; -S_c]``."""
+    c, s, r = _plane_frame(A, name)
+    if need_scale and np.any(s <= _RTOL_DEGENERATE * np.max(np.abs(A[..., 3]), axis=-1)):
+        raise DegenerateGeometryError(f"the planes of {name} meet in one point: the scale is "
+                                      "not determined (Sect. 8.4)")
+    s = np.where(s > 0, s, 1.0)
+    Ac = np.concatenate([A[..., :3], -(r / s[..., None])[..., None]], -1)
+    return Ac, c, s
+
+
+def _unconditioned(R, Tc, lam_c, c, s, cp, sp):
+    """(R, T, lambda) of ``X' = lambda R X + T`` from the similarity between the frames."""
+    lam = lam_c * sp / s
+    T = sp[..., None] * Tc + cp - lam[..., None] * (R @ c[..., None])[..., 0]
+    return R, T, lam
+
+
+def _pair(A, Ap, min_count):
+    A = _euclidean_planes(A, "A", min_count)
+    Ap = _euclidean_planes(Ap, "Ap", min_count)
+    if A.shape[-2] != Ap.shape[-2]:
+        raise ShapeError(f"A and Ap must hold the same number of planes, got {A.shape[-2]} "
+                         f"and {Ap.shape[-2]}")
+    check_batch(A=(A, 2), Ap=(Ap, 2))
+    return np.broadcast_arrays(A, Ap)
 
 
 def plane_pi_bar(A):
@@ -638,19 +912,25 @@ def plane_pi_bar(A):
 def similarity_from_four_planes(A, Ap):
     """Minimal one-step similarity from four plane pairs with consistent normals (8.4)-(8.7).
 
-    ``A``, ``Ap`` (..., 4, 4): rows are Euclideanly normalized planes ``A_i``, ``A'_i``.
-    Solves ``A = A' H`` for ``H ~ [[R, T/lambda], [0, 1/lambda]]`` (8.5), then enforces a
-    rotation by the SVD of the upper left block (8.6)-(8.7). Returns ``(R, T, lambda)``
-    (``R`` may be a reflection if the data contain one).
+    ``A``, ``Ap`` (..., 4, 4): rows are planes ``A_i``, ``A'_i`` (Euclideanly normalized here).
+    In conditioned frames (:func:`similarity_from_planes_two_step`, Sect. 8.1) it solves
+    ``A = A' H`` for ``H ~ [[R, T/lambda], [0, 1/lambda]]`` (8.5), then enforces a rotation by
+    the SVD of the upper left block (8.6)-(8.7). Returns ``(R, T, lambda)`` (``R`` may be a
+    reflection if the data contain one).
 
-    Raises DegenerateGeometryError if the four planes (nearly) meet in one point (8.4).
+    Raises DegenerateGeometryError if the normals are coplanar or the four planes (nearly)
+    meet in one point (8.4), scale-free.
     """
-    A = check_matrices(A, (4, 4), "A")
-    Ap = check_matrices(Ap, (4, 4), "Ap")
-    if np.any(np.abs(np.linalg.det(Ap)) < 1e-12):
+    A, Ap = _pair(A, Ap, 4)
+    if A.shape[-2] != 4:
+        raise ShapeError(f"exactly four plane pairs are needed, got {A.shape[-2]}")
+    Ac, c, s = _conditioned(A, "A")
+    Apc, cp, sp = _conditioned(Ap, "Ap")
+    sv = np.linalg.svd(Apc, compute_uv=False)
+    if np.any(sv[..., -1] <= _RTOL_DEGENERATE * sv[..., 0]):
         raise DegenerateGeometryError("the four planes meet in one point: A' is singular")
-    H = np.linalg.solve(Ap, A)
-    return _split_similarity(H)
+    R, Tc, lam_c = _split_similarity(np.linalg.solve(Apc, Ac))
+    return _unconditioned(R, Tc, lam_c, c, s, cp, sp)
 
 
 def motion_from_three_planes(A, Ap):
@@ -658,20 +938,25 @@ def motion_from_three_planes(A, Ap):
     (corrected (8.9), printed ``B^{-1} B'``), projected to the nearest orthogonal matrix, and
     ``T = Y' - R Y`` from the intersection points of the three planes.
 
-    ``A``, ``Ap`` (..., 3, 4). Returns ``(R, T)`` with ``X' = R X + T``.
+    ``A``, ``Ap`` (..., 3, 4), consistent normals. Returns ``(R, T)`` with ``X' = R X + T``
+    (``R`` a reflection if the data contain one).
+
+    Raises DegenerateGeometryError for coplanar normals (``|det B| <= 1e-10`` for unit normals).
     """
-    A = check_matrices(A, (3, 4), "A")
-    Ap = check_matrices(Ap, (3, 4), "Ap")
-    Bm = np.swapaxes(A[..., :3], -1, -2)
-    Bp = np.swapaxes(Ap[..., :3], -1, -2)
-    if np.any(np.abs(np.linalg.det(Bm)) < 1e-12) or np.any(np.abs(np.linalg.det(Bp)) < 1e-12):
+    A, Ap = _pair(A, Ap, 3)
+    if A.shape[-2] != 3:
+        raise ShapeError(f"exactly three plane pairs are needed, got {A.shape[-2]}")
+    Nm, Npm = A[..., :3], Ap[..., :3]                              # rows N_i^T
+    if np.any(np.abs(np.linalg.det(Nm)) <= _RTOL_DEGENERATE) or np.any(
+            np.abs(np.linalg.det(Npm)) <= _RTOL_DEGENERATE):
         raise DegenerateGeometryError("the normals are coplanar: no unique intersection point")
-    Rr = Bp @ np.linalg.inv(Bm)
+    # R B = B' with B = Nm^T: R = B' B^{-1}, i.e. R^T = solve(B^T, B'^T) = solve(Nm, Npm)
+    Rr = np.swapaxes(np.linalg.solve(Nm, Npm), -1, -2)
     U, _, Vt = np.linalg.svd(Rr)
     R = U @ Vt
-    Y = np.linalg.solve(A[..., :3], -A[..., 3:])[..., 0]
-    Yp = np.linalg.solve(Ap[..., :3], -Ap[..., 3:])[..., 0]
-    return R, Yp - np.einsum("...ij,...j->...i", R, Y)
+    Y = np.linalg.solve(Nm, -A[..., 3:])[..., 0]
+    Yp = np.linalg.solve(Npm, -Ap[..., 3:])[..., 0]
+    return R, Yp - (R @ Y[..., None])[..., 0]
 
 
 def similarity_from_planes_one_step(A, Ap):
@@ -679,28 +964,44 @@ def similarity_from_planes_one_step(A, Ap):
 
     Each pair gives ``Pi_bar(A_i) H^T A'_i = 0``, i.e. ``(A'_i^T kron Pi_bar(A_i)) h = 0`` with
     ``h`` the row-major ``vec`` of ``H`` (corrected (8.12): ``A'_i``, not ``A_i``; book
-    {eq}`plane-eq-one-step`). The three
-    entries ``H[3, :3]`` are zero, leaving 13 unknowns (12 up to scale; printed: 12 columns).
-    ``h`` is the right singular vector of the smallest singular value; its sign is fixed by
-    ``H[3, 3] > 0`` (otherwise (8.17) returns a reflection), and the affine block is projected
-    to a scaled rotation (8.16)-(8.17). Returns ``(R, T, lambda)``.
+    {eq}`plane-eq-one-step`). The three entries ``H[3, :3]`` are zero, leaving 13 unknowns (12 up
+    to scale; printed: 12 columns). ``h`` is the right singular vector of the smallest singular
+    value; its sign is fixed by ``H[3, 3] > 0`` (otherwise (8.17) returns a reflection), and the
+    affine block is projected to a scaled rotation (8.16)-(8.17). The algebraic solution depends
+    on the coordinate frame, so it is computed in the conditioned frames of both plane sets
+    (Sect. 8.1) and transformed back. Returns ``(R, T, lambda)``.
     """
-    A = check_vectors(A, 4, "A")
-    Ap = check_vectors(Ap, 4, "Ap")
-    A, Ap = np.broadcast_arrays(A, Ap)
-    if A.shape[-2] < 4:
-        raise InsufficientDataError("need the same number I >= 4 of planes in A and Ap")
-    coef = np.einsum("...ni,...nrc->...nric", Ap, plane_pi_bar(A))     # (..., I, 6, 4, 4)
+    A, Ap = _pair(A, Ap, 4)
+    Ac, c, s = _conditioned(A, "A")
+    Apc, cp, sp = _conditioned(Ap, "Ap")
+    coef = np.einsum("...ni,...nrc->...nric", Apc, plane_pi_bar(Ac))   # (..., I, 6, 4, 4)
     coef = coef.reshape(coef.shape[:-4] + (coef.shape[-4] * 6, 16))
-    keep = np.array([c for c in range(16) if c not in (12, 13, 14)])
+    keep = np.array([c_ for c_ in range(16) if c_ not in (12, 13, 14)])
     Bm = coef[..., keep]
     _, sv, Vt = np.linalg.svd(Bm)
-    if np.any(sv[..., -2] < 1e-10 * sv[..., 0]):
+    if np.any(sv[..., -2] <= _RTOL_DEGENERATE * sv[..., 0]):
         raise DegenerateGeometryError("the plane configuration does not determine the similarity")
     h = np.zeros(Bm.shape[:-2] + (16,))
     h[..., keep] = Vt[..., -1, :]
-    H = h.reshape(h.shape[:-1] + (4, 4))
-    return _split_similarity(H)
+    R, Tc, lam_c = _split_similarity(h.reshape(h.shape[:-1] + (4, 4)))
+    return _unconditioned(R, Tc, lam_c, c, s, cp, sp)
+
+
+def _normal_pairs(N, Np, weights, min_count):
+    N = _check_normal(N)
+    Np = _check_normal(Np, "Np")
+    if N.ndim < 2:
+        raise ShapeError(f"N must have shape (..., I, 3), got {N.shape}")
+    if N.shape[-2] != Np.shape[-2]:
+        raise ShapeError(f"N and Np must hold the same number of normals, got {N.shape[-2]} "
+                         f"and {Np.shape[-2]}")
+    if N.shape[-2] < min_count:
+        raise InsufficientDataError(f"need at least {min_count} normal pairs, got {N.shape[-2]}")
+    B = check_batch(N=(N, 2), Np=(Np, 2))
+    p = _weights(weights, B + N.shape[-2:-1])
+    N = N / np.linalg.norm(N, axis=-1, keepdims=True)
+    Np = Np / np.linalg.norm(Np, axis=-1, keepdims=True)
+    return N, Np, p
 
 
 def rotation_from_normals(N, Np, weights=None, proper=True):
@@ -708,32 +1009,42 @@ def rotation_from_normals(N, Np, weights=None, proper=True):
 
     Maximizes ``tr(R H)`` with ``H = sum_i p_i N_i N'_i^T = U D V^T``, ``R = V U^T`` (8.24);
     with ``proper`` the last singular vector is flipped if needed so that ``det R = +1``.
-    ``N``, ``Np`` (..., I, 3); ``weights`` (..., I) the ``p_i`` of (8.22).
+    ``N``, ``Np`` (..., I, 3), normalized here; ``weights`` (..., I) the ``p_i`` of (8.22).
+
+    Raises
+    ------
+    DegenerateGeometryError
+        Fewer than two independent normals (the rotation about a common normal is free), or,
+        with ``proper=False``, fewer than three (the reflection is not determined); scale-free:
+        singular values of ``H`` relative to the largest.
     """
-    N = check_vectors(N, 3, "N")
-    Np = check_vectors(Np, 3, "Np")
-    p = np.ones(N.shape[:-1]) if weights is None else np.broadcast_to(weights, N.shape[:-1])
-    Hm = np.einsum("...n,...ni,...nj->...ij", p, N, Np)
+    N, Np, p = _normal_pairs(N, Np, weights, 2)
+    Hm = np.swapaxes(N * p[..., None], -1, -2) @ Np
+    sv = np.linalg.svd(Hm, compute_uv=False)
+    need = 2 if proper else 3
+    if np.any(sv[..., need - 1] <= _RTOL_DEGENERATE * sv[..., 0]):
+        raise DegenerateGeometryError(f"fewer than {need} independent (weighted) normals: the "
+                                      "rotation is not determined")
     return procrustes_rotation(Hm, proper)
 
 
 def rotation_from_normals_sign_free(N, Np, weights=None):
     """Rotation from normals of unknown sign (8.25)-(8.27).
 
-    ``S(N'_i) R N_i = (N_i^T kron S(N'_i)) vec(R) = 0`` (column-major vec) for all i; ``vec(R)``
-    is the right singular vector of the smallest singular value, ``R_hat = U V^T sign(det(U V^T))``
-    for ``R~ = U D V^T``. Always proper (``det R = +1``): reflections cannot be recovered.
+    ``S(N'_i) R N_i = (N_i^T kron S(N'_i)) vec(R) = 0`` (column-major vec) for all i, each row
+    block weighted by ``sqrt(p_i)``; ``vec(R)`` is the right singular vector of the smallest
+    singular value, ``R_hat = U V^T sign(det(U V^T))`` for ``R~ = U D V^T``. Always proper
+    (``det R = +1``): reflections cannot be recovered.
+
+    Raises DegenerateGeometryError unless the null space is one-dimensional (coplanar or
+    parallel normals, scale-free).
     """
-    N = check_vectors(N, 3, "N")
-    Np = check_vectors(Np, 3, "Np")
-    if N.shape[-2] < 3:
-        raise InsufficientDataError("need at least 3 normals (non-parallel)")
-    p = np.ones(N.shape[:-1]) if weights is None else np.broadcast_to(weights, N.shape[:-1])
-    blk = np.einsum("...nj,...nik->...nijk", N, skew(Np))           # (..., I, row, j, k)
+    N, Np, p = _normal_pairs(N, Np, weights, 3)
+    blk = N[..., :, None, :, None] * skew(Np)[..., :, :, None, :]    # (..., I, row, j, k)
     blk = blk * np.sqrt(p)[..., None, None, None]
     Bm = blk.reshape(blk.shape[:-4] + (blk.shape[-4] * 3, 9))
     _, sv, Vt = np.linalg.svd(Bm)
-    if np.any(sv[..., -2] < 1e-10 * sv[..., 0]):
+    if np.any(sv[..., -2] <= _RTOL_DEGENERATE * sv[..., 0]):
         raise DegenerateGeometryError("the normals do not determine the rotation linearly "
                                       "(parallel or coplanar normals)")
     r = Vt[..., -1, :]
@@ -745,7 +1056,14 @@ def rotation_from_normals_sign_free(N, Np, weights=None):
 
 def orient_plane_pairs(A, Ap, R):
     """Flip the sign of ``A'_i`` where ``N'_i^T R N_i < 0``, making the normals consistent."""
-    s = np.sign(np.einsum("...ni,...ij,...nj->...n", Ap[..., :3], R, A[..., :3]))
+    A = check_vectors(A, 4, "A")
+    Ap = check_vectors(Ap, 4, "Ap")
+    R = check_matrices(R, (3, 3), "R")
+    err = np.abs(np.swapaxes(R, -1, -2) @ R - np.eye(3)).max()
+    if err > 1e-6:
+        raise NotARotationError(f"R is not orthogonal (max |R^T R - I| = {err:.2e})")
+    check_batch(A=(A, 1), Ap=(Ap, 1), R=(R[..., None, :, :], 2))
+    s = np.sign(_dot(Ap[..., :3], (R[..., None, :, :] @ A[..., :3, None])[..., 0]))
     s = np.where(s == 0, 1.0, s)
     return Ap * s[..., None]
 
@@ -755,24 +1073,30 @@ def translation_scale_from_planes(A, Ap, R, weights=None):
 
     With ``X' = lambda R X + T`` a plane ``N^T X = S`` maps to ``N' = R N``,
     ``S' = lambda S + N'^T T`` (book {eq}`plane-eq-translation-scale`); the weighted least
-    squares solution of ``S'_i = [N'_i^T, S_i] [T; lambda]`` is returned as ``(T, lambda)``.
-    ``N'_i`` is taken as ``R N_i`` (the rotated normal of the first cloud), so only the distances
-    carry the noise of this step.
+    squares solution (8.33) of ``S'_i = [N'_i^T, S_i] [T; lambda]`` with weights ``w_i`` is
+    returned as ``(T, lambda)``. ``N'_i`` is taken as ``R N_i`` (the rotated normal of the first
+    cloud), so only the distances carry the noise of this step. Solved in the conditioned frames
+    of both plane sets (Sect. 8.1), which makes it independent of origin and unit.
+
+    Raises DegenerateGeometryError for coplanar normals or planes through one point (8.4).
     """
-    A = check_vectors(A, 4, "A")
-    Ap = check_vectors(Ap, 4, "Ap")
-    if A.shape[-2] < 4:
-        raise InsufficientDataError("translation and scale need at least 4 planes")
-    Nr = np.einsum("...ij,...nj->...ni", R, A[..., :3])
-    Bm = np.concatenate([Nr, np.broadcast_to(-A[..., 3:], Nr.shape[:-1] + (1,))], -1)
-    b = -Ap[..., 3]
-    w = np.ones(b.shape) if weights is None else np.broadcast_to(weights, b.shape)
-    Nm = np.einsum("...n,...ni,...nj->...ij", w, Bm, Bm)
-    if np.any(np.linalg.cond(Nm) > 1e12):
+    A, Ap = _pair(A, Ap, 4)
+    R = check_matrices(R, (3, 3), "R")
+    Ac, c, s = _conditioned(A, "A")
+    Apc, cp, sp = _conditioned(Ap, "Ap")
+    w = _weights(weights, Ac.shape[:-1])
+    Nr = (R[..., None, :, :] @ Ac[..., :3, None])[..., 0]
+    Bm = np.concatenate([Nr, -Ac[..., 3:]], -1)
+    b = -Apc[..., 3]
+    Nm = np.swapaxes(Bm * w[..., None], -1, -2) @ Bm
+    d = np.sqrt(np.maximum(np.diagonal(Nm, axis1=-2, axis2=-1), np.finfo(float).tiny))
+    ev = np.linalg.eigvalsh(Nm / d[..., :, None] / d[..., None, :])
+    if np.any(ev[..., 0] <= _RTOL_DEGENERATE * ev[..., -1]):
         raise DegenerateGeometryError("normals coplanar or planes through one point: translation "
                                       "and scale are not determined")
-    x = np.linalg.solve(Nm, np.einsum("...n,...ni,...n->...i", w, Bm, b)[..., None])[..., 0]
-    return x[..., :3], x[..., 3]
+    x = np.linalg.solve(Nm, (np.swapaxes(Bm * w[..., None], -1, -2) @ b[..., None]))[..., 0]
+    _, T, lam = _unconditioned(R, x[..., :3], x[..., 3], c, s, cp, sp)
+    return T, lam
 
 
 def similarity_from_planes_two_step(A, Ap, weights_rot=None, weights_dist=None,
@@ -780,13 +1104,13 @@ def similarity_from_planes_two_step(A, Ap, weights_rot=None, weights_dist=None,
     """Two-step direct similarity from I >= 4 plane pairs (Sect. 8.3.2).
 
     Rotation from the normals: with ``consistent`` by (8.20)-(8.24), otherwise sign-free by
-    (8.25)-(8.27); then the pairs are oriented consistently (:func:`orient_plane_pairs`) and
-    ``T``, ``lambda`` follow from the distances (:func:`translation_scale_from_planes`).
-    Returns ``(R, T, lambda)`` with ``X' = lambda R X + T``.
+    (8.25)-(8.27) with the weights ``weights_rot`` (``p_i`` of (8.22)); then the pairs are
+    oriented consistently (:func:`orient_plane_pairs`) and ``T``, ``lambda`` follow from the
+    distances with the weights ``weights_dist`` (``w_i`` of (8.31)-(8.33),
+    :func:`translation_scale_from_planes`). Returns ``(R, T, lambda)`` with
+    ``X' = lambda R X + T``.
     """
-    A = check_vectors(A, 4, "A")
-    Ap = check_vectors(Ap, 4, "Ap")
-    A, Ap = np.broadcast_arrays(A, Ap)
+    A, Ap = _pair(A, Ap, 4)
     if consistent:
         R = rotation_from_normals(A[..., :3], Ap[..., :3], weights_rot)
     else:
@@ -797,7 +1121,7 @@ def similarity_from_planes_two_step(A, Ap, weights_rot=None, weights_dist=None,
 
 
 # ----------------------------------------------------------------------------------------------
-# optimal mean of planes given in centroid form (note 6, Sect. 6.4.3)
+# optimal mean of planes given in centroid form (note 6, Sect. 6.4)
 
 
 def _null3(N):
@@ -806,9 +1130,21 @@ def _null3(N):
     k = np.argmin(np.abs(N), axis=-1)
     e = np.eye(3)[k]
     u = np.cross(N, e)
-    u /= np.linalg.norm(u, axis=-1, keepdims=True)
+    u = u / np.linalg.norm(u, axis=-1, keepdims=True)
     v = np.cross(N, u)
     return np.stack([u, v], -1)
+
+
+def _centroid_planes(X0, Q, var, suffix=""):
+    X0 = check_vectors(X0, 3, "X0" + suffix)
+    Q = check_rotation(Q, "Q" + suffix, atol=1e-6)
+    var = check_vectors(var, 3, "var" + suffix)
+    if np.any(var <= 0):
+        raise CovarianceError(f"the variances var{suffix} of the planes must be positive")
+    if X0.ndim < 2:
+        raise ShapeError(f"X0{suffix} must have shape (..., I, 3), got {X0.shape}")
+    B = check_batch(**{"X0" + suffix: (X0, 2), "Q" + suffix: (Q, 3), "var" + suffix: (var, 2)})
+    return X0, Q, var, B
 
 
 def mean_plane(X0, Q, var, x0=None, tol=1e-10, maxiter=30):
@@ -823,7 +1159,9 @@ def mean_plane(X0, Q, var, x0=None, tol=1e-10, maxiter=30):
     i-th centroid from the mean plane). The estimate minimizes ``sum_i f_i^T Diag(var_i)^{-1}
     f_i`` with :func:`pcvnotes.ghm.gauss_helmert` (observations ``l_i = 0``, constraints
     ``f_i(x) - y_i = 0``), parameters ``x = [N; D]`` with ``|N| = 1`` updated minimally.
-    The normal matrix is (6.134)-(6.138) (book {eq}`plane-eq-mean-normal`).
+    The normal matrix is (6.134)-(6.138) (book {eq}`plane-eq-mean-normal`). The centroids are
+    referred to their weighted mean ``c`` before estimating, so the result does not depend on
+    the origin.
 
     Parameters
     ----------
@@ -836,53 +1174,47 @@ def mean_plane(X0, Q, var, x0=None, tol=1e-10, maxiter=30):
     -------
     (CentroidPlane, GHMResult)
         The mean plane in centroid form (via :func:`centroid_from_homogeneous`), and the raw
-        estimation result (``cov_x`` for the corrections ``[dN_u, dN_v, dD]``, redundancy
-        ``3I - 3``).
+        estimation result (``x = [N; D]`` with ``D`` relative to ``c``, ``cov_x`` for the
+        corrections ``[dN_u, dN_v, dD]``, redundancy ``3I - 3``).
     """
-    X0 = check_vectors(X0, 3, "X0")
-    Q = check_matrices(Q, (3, 3), "Q")
-    var = check_vectors(var, 3, "var")
-    if np.any(var <= 0):
-        raise CovarianceError("the variances of the planes must be positive")
+    X0, Q, var, B0 = _centroid_planes(X0, Q, var)
     I = X0.shape[-2]
     if I < 2:
         raise InsufficientDataError("averaging needs at least two planes")
+    tol = check_positive(tol, "tol")
+    maxiter = check_integer(maxiter, "maxiter", minimum=1)
+    X0, Q, var = (np.broadcast_to(a, B0 + a.shape[-k:]) for a, k in ((X0, 2), (Q, 3), (var, 2)))
+    wq = 1.0 / var[..., 0]
+    c = np.einsum("...i,...ij->...j", wq, X0) / wq.sum(-1)[..., None]
+    X0 = X0 - c[..., None, :]
     Ni = Q[..., :, 2]
     if x0 is None:
-        s = np.sign(np.einsum("...ij,...j->...i", Ni, Ni[..., 0, :]))
+        s = np.sign(_dot(Ni, Ni[..., :1, :]))
         w = 1.0 / var[..., 1]
         N0 = np.einsum("...i,...i,...ij->...j", w, s, Ni)
-        N0 /= np.linalg.norm(N0, axis=-1, keepdims=True)
-        wq = 1.0 / var[..., 0]
-        Xc = np.einsum("...i,...ij->...j", wq, X0) / wq.sum(-1)[..., None]
-        x0 = np.concatenate([N0, np.einsum("...i,...i->...", N0, Xc)[..., None]], -1)
-    x0 = check_vectors(x0, 4, "x0")
-    B = np.broadcast_shapes(X0.shape[:-2], x0.shape[:-1])
+        N0 = N0 / np.linalg.norm(N0, axis=-1, keepdims=True)
+        x0 = np.concatenate([N0, np.zeros(N0.shape[:-1] + (1,))], -1)
+    else:
+        x0 = check_vectors(x0, 4, "x0")
+        if np.any(np.linalg.norm(x0[..., :3], axis=-1) == 0):
+            raise DegenerateGeometryError("x0 has a zero normal")
+        x0 = np.concatenate([x0[..., :3], x0[..., 3:] - _dot(x0[..., :3], c)[..., None]], -1)
+    B = np.broadcast_shapes(B0, x0.shape[:-1])
     l = np.zeros(B + (I, 3))
-    cov = var[..., :, None] * np.eye(3)
-    cov = np.broadcast_to(cov, B + (I, 3, 3))
-
-    def f(x):
-        N, D = x[..., None, :3], x[..., None, 3]
-        return np.stack([np.einsum("...j,...ij->...i", N[..., 0, :], X0) - D,
-                         np.einsum("...j,...ji->...i", N[..., 0, :], Q[..., :, :, 0].swapaxes(
-                             -1, -2)),
-                         np.einsum("...j,...ji->...i", N[..., 0, :], Q[..., :, :, 1].swapaxes(
-                             -1, -2))], -1)
+    cov = np.broadcast_to(var[..., :, None] * np.eye(3), B + (I, 3, 3))
+    q1, q2 = Q[..., :, 0], Q[..., :, 1]
 
     def g(x, y):
-        return f(x) - y
+        N, D = x[..., None, :3], x[..., None, 3]
+        return np.stack([_dot(X0, N) - D, _dot(q1, N), _dot(q2, N)], -1) - y
 
     def jac_x(x, y):
-        Jn = _null3(x[..., :3])                                       # (..., 3, 2)
-        a = np.einsum("...ij,...jk->...ik", X0, Jn)                   # (..., I, 2)
-        b = np.einsum("...ji,...jk->...ik", Q[..., :, :, 0].swapaxes(-1, -2), Jn)
-        c = np.einsum("...ji,...jk->...ik", Q[..., :, :, 1].swapaxes(-1, -2), Jn)
+        Jn = _null3(x[..., :3])[..., None, :, :]                     # (..., 1, 3, 2)
         out = np.zeros(B + (I, 3, 3))
-        out[..., 0, :2] = a
+        out[..., 0, :2] = (X0[..., None, :] @ Jn)[..., 0, :]
         out[..., 0, 2] = -1.0
-        out[..., 1, :2] = b
-        out[..., 2, :2] = c
+        out[..., 1, :2] = (q1[..., None, :] @ Jn)[..., 0, :]
+        out[..., 2, :2] = (q2[..., None, :] @ Jn)[..., 0, :]
         return out
 
     def jac_y(x, y):
@@ -890,24 +1222,68 @@ def mean_plane(X0, Q, var, x0=None, tol=1e-10, maxiter=30):
 
     def update(x, dx):
         Jn = _null3(x[..., :3])
-        N = x[..., :3] + np.einsum("...ij,...j->...i", Jn, dx[..., :2])
-        N /= np.linalg.norm(N, axis=-1, keepdims=True)
+        N = x[..., :3] + (Jn @ dx[..., :2, None])[..., 0]
+        N = N / np.linalg.norm(N, axis=-1, keepdims=True)
         return np.concatenate([N, x[..., 3:] + dx[..., 2:]], -1)
 
     res = gauss_helmert(g, l, cov, np.broadcast_to(x0, B + (4,)).copy(), jac_x=jac_x,
                         jac_y=jac_y, update_x=update, tol=tol, maxiter=maxiter)
     x = res.x
-    Jn = _null3(x[..., :3])
     J = np.zeros(B + (4, 3))
-    J[..., :3, :2] = Jn
+    J[..., :3, :2] = _null3(x[..., :3])
     J[..., 3, 2] = -1.0
     cov_A = J @ res.cov_x @ np.swapaxes(J, -1, -2)
     A = np.concatenate([x[..., :3], -x[..., 3:]], -1)
-    return centroid_from_homogeneous(A, cov_A), res
+    plane = centroid_from_homogeneous(A, cov_A)
+    plane.X0 = plane.X0 + c
+    return plane, res
+
+
+def patch_insertion_test(patch, mean):
+    """Test statistic for inserting a patch into a mean plane (note 6, (6.104)-(6.106)).
+
+    With both planes Euclideanly normalized, the new patch's normal given the sign of the
+    mean's, and ``J_r(A) = [[null(N^T), 0], [0, 1]]`` (6.107) at the current mean::
+
+        d = J_r^T (A_patch - A_mean),  Sigma_dd = J_r^T (Sigma_patch + Sigma_mean) J_r,
+        T = d^T Sigma_dd^-1 d  ~  chi2_3
+
+    if the patch lies in the mean plane and is independent of it (the mean from the *other*
+    patches). Large ``T`` rejects the insertion.
+
+    Parameters
+    ----------
+    patch, mean : CentroidPlane
+        The new patch and the current mean (batch axes broadcast).
+
+    Returns
+    -------
+    (T, p) : ndarray (...)
+        The statistic and its p-value under ``chi2_3``.
+    """
+    from scipy import stats as _st
+
+    for name, p in (("patch", patch), ("mean", mean)):
+        if not isinstance(p, CentroidPlane):
+            raise ArgumentTypeError(f"{name} must be a CentroidPlane, got {type(p).__name__}")
+    check_batch(patch=(patch.X0, 1), mean=(mean.X0, 1))
+    if np.any(patch.var <= 0) or np.any(mean.var <= 0):
+        raise CovarianceError("the variances of both planes must be positive")
+    Am, Ap = mean.A, patch.A
+    s = np.sign(_dot(Am[..., :3], Ap[..., :3]))
+    Ap = Ap * np.where(s == 0, 1.0, s)[..., None]
+    Jr = np.zeros(np.broadcast_shapes(Am.shape, Ap.shape)[:-1] + (4, 3))
+    Jr[..., :3, :2] = _null3(Am[..., :3])
+    Jr[..., 3, 2] = 1.0
+    JrT = np.swapaxes(Jr, -1, -2)
+    d = (JrT @ (Ap - Am)[..., None])[..., 0]
+    S_dd = JrT @ (patch.cov_A + mean.cov_A) @ Jr
+    T = _dot(d, np.linalg.solve(S_dd, d[..., None])[..., 0])
+    return T, _st.chi2.sf(T, 3)
 
 
 # ----------------------------------------------------------------------------------------------
-# optimal motion from plane pairs in centroid form (note 6, Sect. 6.5.3)
+# motion from plane pairs in centroid form (note 6, Sect. 6.5)
 
 
 def _apply_reduced(X0, Q, e):
@@ -922,8 +1298,61 @@ def _apply_reduced(X0, Q, e):
 def perturb_centroid_planes(X0, Q, e):
     """Public form of the private ``_apply_reduced``: returns ``(X0, Q)`` of planes changed by the
     reduced parameters ``e`` (..., 3); used to simulate uncertain planes in centroid form."""
-    return _apply_reduced(check_vectors(X0, 3, "X0"), check_matrices(Q, (3, 3), "Q"),
-                          check_vectors(e, 3, "e"))
+    X0 = check_vectors(X0, 3, "X0")
+    Q = check_rotation(Q, "Q", atol=1e-6)
+    e = check_vectors(e, 3, "e")
+    check_batch(X0=(X0, 1), Q=(Q, 2), e=(e, 1))
+    return _apply_reduced(X0, Q, e)
+
+
+def motion_from_planes_direct(X0, N, X0p, Np, weights_rot=None, weights_dist=None,
+                              consistent=True):
+    """Direct motion ``X' = R X + T`` from corresponding planes given by a point and a normal
+    (note 6, Sect. 6.5.2, (6.156)-(6.161), written for this direction).
+
+    The rotation follows from the normals ``N'_i = R N_i`` (6.156): by the SVD (6.157)-(6.158)
+    (:func:`rotation_from_normals`, consistent signs), or with ``consistent=False`` sign-free
+    (:func:`rotation_from_normals_sign_free`). The translation then solves the constraints
+    (6.155) ``N'_i^T (R X0_i + T - X0'_i) = 0`` in the weighted least squares sense
+    (6.159)-(6.161): ``B^T W B T = B^T W b`` with ``B = [N'_i^T]``,
+    ``b = [N'_i^T (X0'_i - R X0_i)]``. The constraints do not depend on the sign of ``N'_i``.
+
+    Parameters
+    ----------
+    X0, N, X0p, Np : ndarray (..., I, 3)
+        Points on (e.g. centroids of) the planes and their normals, I >= 3 (I >= 2 normals
+        with ``consistent``, but three non-coplanar normals for the translation).
+    weights_rot, weights_dist : ndarray (..., I), optional
+        Weights of the normals (e.g. ``1/(sigma_phi^2 + sigma_psi^2 + ...)``) and of the
+        distances (``1/(sigma_q^2 + sigma_q'^2)``).
+
+    Returns
+    -------
+    (R, T)
+
+    Raises
+    ------
+    DegenerateGeometryError
+        Normals that do not determine the rotation, or coplanar normals (translation).
+    """
+    X0 = check_vectors(X0, 3, "X0")
+    X0p = check_vectors(X0p, 3, "X0p")
+    N, Np, w_rot = _normal_pairs(N, Np, weights_rot, 3)
+    B = check_batch(X0=(X0, 2), N=(N, 2), X0p=(X0p, 2), Np=(Np, 2))
+    if consistent:
+        R = rotation_from_normals(N, Np, weights_rot)
+    else:
+        R = rotation_from_normals_sign_free(N, Np, weights_rot)
+    w = _weights(weights_dist, B + N.shape[-2:-1])
+    RX0 = (R[..., None, :, :] @ X0[..., None])[..., 0]
+    b = _dot(Np, X0p - RX0)
+    Nm = np.swapaxes(Np * w[..., None], -1, -2) @ Np
+    ev = np.linalg.eigvalsh(Nm)
+    if np.any(ev[..., 0] <= _RTOL_DEGENERATE * ev[..., -1]):
+        raise DegenerateGeometryError("the (weighted) normals are coplanar: the translation "
+                                      "along their common perpendicular is not determined")
+    T = np.linalg.solve(Nm, (np.swapaxes(Np * w[..., None], -1, -2) @ b[..., None]))[..., 0]
+    return R, T
 
 
 def motion_from_planes(X0, Q, var, X0p, Qp, varp, R0=None, T0=None, tol=1e-7, maxiter=30):
@@ -938,53 +1367,62 @@ def motion_from_planes(X0, Q, var, X0p, Qp, varp, R0=None, T0=None, tol=1e-7, ma
     ``Diag(var'_i)`` (6.170); parameters ``dx = [dtheta, dT]`` with ``R := R(dtheta) R`` (6.172).
     Solved by :func:`pcvnotes.ghm.gauss_helmert` (numerical Jacobians through the manifold
     updates; their rounding limits the attainable ``tol`` to about 1e-8). The constraints do not
-    depend on the signs of the normals.
+    depend on the signs of the normals. The centroids are centred and scaled (by the RMS spread
+    of the first set) before estimating, so the result does not depend on origin or unit.
 
     Parameters
     ----------
     X0, Q, var : ndarray (..., I, 3), (..., I, 3, 3), (..., I, 3)
         Planes of the first cloud; ``X0p, Qp, varp`` of the second, in the same order.
     R0, T0 : ndarray (..., 3, 3), (..., 3), optional
-        Approximate motion; default: weighted two-step direct solution with the scale ignored.
+        Approximate motion; default: the weighted direct solution
+        :func:`motion_from_planes_direct` (sign-free).
 
     Returns
     -------
     (R, T, GHMResult)
-        ``result.cov_x`` (..., 6, 6) is the covariance of ``[dtheta, dT]`` (left perturbation),
-        redundancy ``3 I - 6``.
+        ``result.cov_x`` (..., 6, 6) is the covariance of ``[dtheta, dT]`` (left perturbation,
+        in the original coordinates), redundancy ``3 I - 6``; ``result.x`` refers to the
+        centred, scaled frame.
     """
-    X0 = check_vectors(X0, 3, "X0")
-    X0p = check_vectors(X0p, 3, "X0p")
-    Q = check_matrices(Q, (3, 3), "Q")
-    Qp = check_matrices(Qp, (3, 3), "Qp")
-    var = check_vectors(var, 3, "var")
-    varp = check_vectors(varp, 3, "varp")
-    if np.any(var <= 0) or np.any(varp <= 0):
-        raise CovarianceError("the variances of the planes must be positive")
+    X0, Q, var, B1 = _centroid_planes(X0, Q, var)
+    X0p, Qp, varp, B2 = _centroid_planes(X0p, Qp, varp, "p")
     I = X0.shape[-2]
+    if X0p.shape[-2] != I:
+        raise ShapeError(f"both clouds need the same number of planes, got {I} and "
+                         f"{X0p.shape[-2]}")
     if I < 3:
         raise InsufficientDataError("a motion from planes needs at least three plane pairs")
-    B = np.broadcast_shapes(X0.shape[:-2], Q.shape[:-3], X0p.shape[:-2], Qp.shape[:-3])
+    tol = check_positive(tol, "tol")
+    maxiter = check_integer(maxiter, "maxiter", minimum=1)
+    B = np.broadcast_shapes(B1, B2)
+    # centre both clouds, scale by the spread of the first (a motion keeps the scale)
+    c = X0.mean(-2)
+    cp = X0p.mean(-2)
+    s = np.sqrt(np.mean(np.sum((X0 - c[..., None, :]) ** 2, -1), -1))
+    s = np.where(s > 0, s, np.sqrt(np.mean(var[..., 0], -1)))
+    sb = s[..., None, None]
+    Xa = (X0 - c[..., None, :]) / sb
+    Xb = (X0p - cp[..., None, :]) / sb
+    va = var / np.stack([s**2, np.ones_like(s), np.ones_like(s)], -1)[..., None, :]
+    vb = varp / np.stack([s**2, np.ones_like(s), np.ones_like(s)], -1)[..., None, :]
     if R0 is None or T0 is None:
-        A = homogeneous_from_centroid(X0, Q[..., :, 2])
-        Ap = homogeneous_from_centroid(X0p, Qp[..., :, 2])
-        if I >= 4:
-            R_, T_, _ = similarity_from_planes_two_step(
-                A, Ap, weights_rot=1 / (var[..., 1] + var[..., 2] + varp[..., 1] + varp[..., 2]))
-            Ap_o = orient_plane_pairs(A, Ap, R_)
-            Nr = np.einsum("...ij,...nj->...ni", R_, A[..., :3])
-            T_ = np.linalg.lstsq(Nr, (-Ap_o[..., 3] + A[..., 3])[..., None], rcond=None)[0][
-                ..., 0] if not B else np.linalg.solve(
-                np.einsum("...ni,...nj->...ij", Nr, Nr),
-                np.einsum("...ni,...n->...i", Nr, -Ap_o[..., 3] + A[..., 3])[..., None])[..., 0]
-        else:
-            R_ = rotation_from_normals_sign_free(Q[..., :, 2], Qp[..., :, 2])
-            T_ = np.zeros(B + (3,))
-        R0 = R_ if R0 is None else R0
-        T0 = T_ if T0 is None else T0
-    R0 = np.broadcast_to(check_matrices(R0, (3, 3), "R0"), B + (3, 3))
-    T0 = np.broadcast_to(check_vectors(T0, 3, "T0"), B + (3,))
-    x0 = np.concatenate([R0.reshape(B + (9,)), T0], -1)
+        w_rot = 1 / (va[..., 1] + va[..., 2] + vb[..., 1] + vb[..., 2])
+        R_, Tc_ = motion_from_planes_direct(Xa, Q[..., :, 2], Xb, Qp[..., :, 2], w_rot,
+                                            1 / (va[..., 0] + vb[..., 0]), consistent=False)
+    if R0 is None:
+        R0 = R_
+    else:
+        R0 = check_rotation(R0, "R0", atol=1e-6)
+    if T0 is None:
+        Tc0 = Tc_
+    else:
+        T0 = check_vectors(T0, 3, "T0")
+        # T = s T_c + c' - R c
+        Tc0 = (T0 - cp + (R0 @ c[..., None])[..., 0]) / s[..., None]
+    R0 = np.broadcast_to(R0, B + (3, 3))
+    Tc0 = np.broadcast_to(Tc0, B + (3,))
+    x0 = np.concatenate([R0.reshape(B + (9,)), Tc0], -1)
 
     def pack(X0_, Q_, X0p_, Qp_):
         return np.concatenate([X0_, Q_.reshape(Q_.shape[:-2] + (9,)), X0p_,
@@ -994,23 +1432,21 @@ def motion_from_planes(X0, Q, var, X0p, Qp, varp, R0=None, T0=None, tol=1e-7, ma
         return (y[..., 0:3], y[..., 3:12].reshape(y.shape[:-1] + (3, 3)), y[..., 12:15],
                 y[..., 15:24].reshape(y.shape[:-1] + (3, 3)))
 
-    l = np.broadcast_to(pack(np.broadcast_to(X0, B + (I, 3)), np.broadcast_to(Q, B + (I, 3, 3)),
-                             np.broadcast_to(X0p, B + (I, 3)),
-                             np.broadcast_to(Qp, B + (I, 3, 3))), B + (I, 24)).copy()
-    cov = np.zeros(np.broadcast_shapes(var.shape[:-1], varp.shape[:-1]) + (6, 6))
+    l = pack(np.broadcast_to(Xa, B + (I, 3)), np.broadcast_to(Q, B + (I, 3, 3)),
+             np.broadcast_to(Xb, B + (I, 3)), np.broadcast_to(Qp, B + (I, 3, 3))).copy()
+    cov = np.zeros(np.broadcast_shapes(va.shape[:-1], vb.shape[:-1]) + (6, 6))
     idx = np.arange(3)
-    cov[..., idx, idx] = var
-    cov[..., idx + 3, idx + 3] = varp
+    cov[..., idx, idx] = va
+    cov[..., idx + 3, idx + 3] = vb
 
     def g(x, y):
         R = x[..., :9].reshape(x.shape[:-1] + (3, 3))[..., None, :, :]
         T = x[..., None, 9:12]
         a, Qa, b, Qb = unpack(y)
-        RN = np.einsum("...ij,...j->...i", R, Qa[..., :, 2])
-        RX = np.einsum("...ij,...j->...i", R, a)
-        return np.stack([np.einsum("...i,...i->...", Qb[..., :, 2], RX + T - b),
-                         np.einsum("...i,...i->...", Qb[..., :, 0], RN),
-                         np.einsum("...i,...i->...", Qb[..., :, 1], RN)], -1)
+        RN = (R @ Qa[..., :, 2:3])[..., 0]
+        RX = (R @ a[..., None])[..., 0]
+        return np.stack([_dot(Qb[..., :, 2], RX + T - b), _dot(Qb[..., :, 0], RN),
+                         _dot(Qb[..., :, 1], RN)], -1)
 
     def update_x(x, dx):
         R = x[..., :9].reshape(x.shape[:-1] + (3, 3))
@@ -1027,25 +1463,31 @@ def motion_from_planes(X0, Q, var, X0p, Qp, varp, R0=None, T0=None, tol=1e-7, ma
         out = []
         for (ya, Qy), (la, Ql) in zip((unpack(y)[:2], unpack(y)[2:]),
                                       (unpack(ll)[:2], unpack(ll)[2:])):
-            Ny = Qy[..., :, 2] * np.sign(np.einsum("...i,...i->...", Qy[..., :, 2],
-                                                   Ql[..., :, 2]))[..., None]
-            out.append(np.stack([np.einsum("...i,...i->...", Ql[..., :, 2], ya - la),
-                                 np.einsum("...i,...i->...", Ql[..., :, 0], Ny),
-                                 np.einsum("...i,...i->...", Ql[..., :, 1], Ny)], -1))
+            Ny = Qy[..., :, 2] * np.sign(_dot(Qy[..., :, 2], Ql[..., :, 2]))[..., None]
+            out.append(np.stack([_dot(Ql[..., :, 2], ya - la), _dot(Ql[..., :, 0], Ny),
+                                 _dot(Ql[..., :, 1], Ny)], -1))
         return np.concatenate(out, -1)
 
     res = gauss_helmert(g, l, cov, x0, update_x=update_x, update_y=update_y, residual=residual,
                         tol=tol, maxiter=maxiter, dof_x=6)
     R = res.x[..., :9].reshape(B + (3, 3))
-    return R, res.x[..., 9:], res
+    Rc = (R @ c[..., None])[..., 0]
+    T = s[..., None] * res.x[..., 9:] + cp - Rc
+    # [dtheta, dT] = [[I, 0], [S(R c), s I]] [dtheta, dT_c]
+    Jt = np.zeros(B + (6, 6))
+    Jt[..., :3, :3] = np.eye(3)
+    Jt[..., 3:, :3] = skew(Rc)
+    Jt[..., 3:, 3:] = s[..., None, None] * np.eye(3)
+    res.cov_x = Jt @ res.cov_x @ np.swapaxes(Jt, -1, -2)
+    return R, T, res
 
 
 def mean_plane_algebraic(A, cov_A):
     """Algebraic (suboptimal) mean of uncertain planes and its covariance (note 6, Sect. 6.4.2).
 
-    Each plane ``A_j = [N_j; -D_j]`` (Euclideanly normalized here) gives the three constraints
-    ``X_j A = 0`` with ``X_j = [-D_j I_3 | -N_j]`` (the last three rows of
-    ``Pi_bar(A_j) A = 0``, (6.108)-(6.110); they need ``D_j != 0``). The mean is the right
+    Each plane ``A_j = [N_j; -D_j]`` (Euclideanly normalized here, covariance propagated) gives
+    the three constraints ``X_j A = 0`` with ``X_j = [-D_j I_3 | -N_j]`` (the last three rows
+    of ``Pi_bar(A_j) A = 0``, (6.108)-(6.110); they need ``D_j != 0``). The mean is the right
     singular vector of the stacked ``3J x 4`` matrix (6.111)-(6.112), Euclideanly normalized.
     Its first-order covariance is the sandwich (6.113)-(6.119)::
 
@@ -1054,33 +1496,61 @@ def mean_plane_algebraic(A, cov_A):
 
     with ``J_r(A) = [[null(N^T), 0], [0, 1]]`` (6.107).
 
+    The algebraic solution depends on the coordinate frame (the note asks for one in which all
+    ``D_j`` are non-zero). It is computed in a canonical frame: origin at ``p - s n``, unit
+    ``s``, with ``p`` the mean of the planes' centroids (:func:`centroid_from_homogeneous`),
+    ``n`` their mean normal and ``s^2`` the mean squared spread of the centroids plus the ratio
+    of the mean distance and tilt variances; there every ``D_j`` is about 1. Mean and covariance
+    are transformed back, so the result does not depend on origin or unit.
+
     Parameters
     ----------
-    A : ndarray (..., J, 4); cov_A : ndarray (..., J, 4, 4)
+    A : ndarray (..., J, 4); cov_A : ndarray (..., J, 4, 4) of rank 3
 
     Returns
     -------
     (A_mean (..., 4), cov (..., 4, 4))
     """
     A = check_vectors(A, 4, "A")
-    cov_A = check_matrices(cov_A, (4, 4), "cov_A")
-    n = np.linalg.norm(A[..., :3], axis=-1, keepdims=True)
-    A = A / n
-    cov_A = cov_A / (n[..., None] ** 2)
+    if A.ndim < 2:
+        raise ShapeError(f"A must have shape (..., J, 4), got {A.shape}")
+    cov_A = check_covariance(cov_A, 4, "cov_A", semidefinite=True)
+    B = check_batch(A=(A, 2), cov_A=(cov_A, 3))
     J = A.shape[-2]
     if J < 2:
         raise InsufficientDataError("averaging needs at least two planes")
+    A, cov_A = np.broadcast_to(A, B + (J, 4)), np.broadcast_to(cov_A, B + (J, 4, 4))
+    planes = centroid_from_homogeneous(A, cov_A)          # Euclidean; refuses N = 0, rank != 3
+    A = planes.A
+    cov_A = planes.cov_A
+    N = A[..., :3]
+    sgn = np.sign(_dot(N, N[..., :1, :]))
+    n = np.sum(sgn[..., None] * N, -2)
+    n = n / np.linalg.norm(n, axis=-1, keepdims=True)
+    p = planes.X0.mean(-2)
+    spread = np.mean(np.sum((planes.X0 - p[..., None, :]) ** 2, -1), -1)
+    s = np.sqrt(spread + np.mean(planes.var[..., 0], -1)
+                / np.mean(planes.var[..., 1] + planes.var[..., 2], -1))
+    o = p - s[..., None] * n
+    # A_c = K A with K = [[I, 0], [o^T / s, 1 / s]] (frame X_c = (X - o) / s)
+    K = np.zeros(B + (4, 4))
+    K[..., :3, :3] = np.eye(3)
+    K[..., 3, :3] = o / s[..., None]
+    K[..., 3, 3] = 1 / s
+    Kj = K[..., None, :, :]
+    A = (Kj @ A[..., None])[..., 0]
+    cov_A = Kj @ cov_A @ np.swapaxes(Kj, -1, -2)
     D = -A[..., 3]
-    if np.any(np.abs(D) < 1e-9):
-        raise DegenerateGeometryError("a plane passes through the origin (D = 0): the three "
-                                      "constraints (6.109) vanish; shift the coordinate system")
+    if np.any(np.abs(D) < 1e-3):
+        raise DegenerateGeometryError("a plane passes (nearly) through the origin of the "
+                                      "canonical frame: the planes are too different to average")
     Xj = np.zeros(A.shape[:-1] + (3, 4))
     Xj[..., :3] = -D[..., None, None] * np.eye(3)
     Xj[..., 3] = -A[..., :3]
     Xs = Xj.reshape(A.shape[:-2] + (3 * J, 4))
     Am = np.linalg.svd(Xs)[2][..., -1, :]
     Am = Am / np.linalg.norm(Am[..., :3], axis=-1, keepdims=True)
-    Am = Am * np.sign(np.einsum("...i,...i->...", Am[..., :3], A[..., 0, :3]))[..., None]
+    Am = Am * np.sign(_dot(Am[..., :3], A[..., 0, :3]))[..., None]
     Jr = np.zeros(Am.shape[:-1] + (4, 3))
     Jr[..., :3, :2] = _null3(Am[..., :3])
     Jr[..., 3, 2] = 1.0
@@ -1089,9 +1559,15 @@ def mean_plane_algebraic(A, cov_A):
     Zj[..., :3] = -Am[..., 3, None, None] * np.eye(3)              # D I_3 with D = -A_4
     Zj[..., 3] = Am[..., :3]
     ZJ = Zj @ Jr                                                   # (..., 3, 3), same for all j
-    S_yy = np.swapaxes(Jr, -1, -2)[..., None, :, :] @ cov_A @ Jr[..., None, :, :]   # (*B,J,3,3)
+    S_yy = np.swapaxes(Jr, -1, -2)[..., None, :, :] @ cov_A @ Jr[..., None, :, :]   # (...,J,3,3)
     S_zz = ZJ[..., None, :, :] @ S_yy @ np.swapaxes(ZJ, -1, -2)[..., None, :, :]
     Xr_pinv = np.linalg.pinv(Xr)                                   # (..., 3, 3J)
-    Pj = Xr_pinv.reshape(Xr_pinv.shape[:-1] + (J, 3))              # (..., 3, J, 3)
-    cov_r = np.einsum("...ajb,...jbc,...djc->...ad", Pj, S_zz, Pj)
-    return Am, Jr @ cov_r @ np.swapaxes(Jr, -1, -2)
+    Pj = np.swapaxes(Xr_pinv.reshape(Xr_pinv.shape[:-1] + (J, 3)), -3, -2)   # (..., J, 3, 3)
+    cov_r = np.sum(Pj @ S_zz @ np.swapaxes(Pj, -1, -2), axis=-3)
+    cov_c = Jr @ cov_r @ np.swapaxes(Jr, -1, -2)
+    # back: A = K^{-1} A_c with K^{-1} = [[I, 0], [-o^T, s]]
+    Ki = np.zeros(B + (4, 4))
+    Ki[..., :3, :3] = np.eye(3)
+    Ki[..., 3, :3] = -o
+    Ki[..., 3, 3] = s
+    return (Ki @ Am[..., None])[..., 0], Ki @ cov_c @ np.swapaxes(Ki, -1, -2)
