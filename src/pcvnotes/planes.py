@@ -80,6 +80,7 @@ __all__ = [
     "transform_planes",
     "patch_insertion_test",
     "motion_from_planes_direct",
+    "two_step_covariance",
 ]
 
 _EPS = np.finfo(float).eps
@@ -1118,6 +1119,100 @@ def similarity_from_planes_two_step(A, Ap, weights_rot=None, weights_dist=None,
     Ap = orient_plane_pairs(A, Ap, R)
     T, lam = translation_scale_from_planes(A, Ap, R, weights_dist)
     return R, T, lam
+
+
+def two_step_covariance(X0, Q, var, X0p, Qp, varp, R, T, lam, weights_rot=None,
+                        weights_dist=None):
+    """Analytic first-order covariance of the two-step similarity from planes in centroid form
+    (Sect. 8.3.2, sign-free rotation (8.25)-(8.27), translation and scale (8.30)-(8.33)).
+
+    The planes ``{X0_i, Q_i; var_i}`` and ``{X0'_i, Q'_i; var'_i}`` are perturbed by their
+    reduced parameters (6.10): ``dN = e_2 q_1 + e_3 q_2``, ``dS = e_1 + X0^T dN``.
+
+    *Rotation.* The constraints ``c_i = S(N'_i) R N_i`` (8.25) change by
+    ``dc_i = S(m_i)(R dN_i - dN'_i)``, ``m_i = R N_i``; the null vector ``r = vec R`` of the
+    weighted design ``B = [sqrt(p_i) N_i^T kron S(N'_i)]`` (8.26) moves by
+    ``dr = -(B^T B)^+ B^T W^(1/2) dc`` (first-order perturbation of a singular vector), and
+    the projection to a rotation (8.27) keeps the skew part: ``dtheta = vee(skew(dR R^T))``,
+    ``dR = unvec(dr)``.
+
+    *Translation and scale.* With rows ``b_i = [m_i^T, S_i]`` and weights ``w_i`` the least
+    squares solution (8.33) of ``S'_i = m_i^T T + lambda S_i`` changes by
+    ``(B_2^T W_2 B_2)^-1 B_2^T W_2 drho``, ``drho_i = dS'_i - (m_i x T)^T dtheta - T^T R dN_i
+    - lambda dS_i + (dm_i - dN'_i)^T c'``, the last term because the package refers the
+    distances of the second cloud to its conditioning centre ``c'`` (Sect. 8.1), which makes
+    the estimate independent of the origin.
+
+    Parameters
+    ----------
+    X0, Q, var, X0p, Qp, varp : ndarray (I, 3), (I, 3, 3), (I, 3)
+        The true (or fitted) planes of both clouds in centroid form.
+    R, T, lam : the similarity ``X' = lam R X + T`` at which to linearize.
+    weights_rot, weights_dist : ndarray (I,), optional
+        The weights ``p_i`` and ``w_i`` given to :func:`similarity_from_planes_two_step`.
+
+    Returns
+    -------
+    ndarray (7, 7)
+        Covariance of ``[dtheta, T, lambda]`` (``R := R(dtheta) R``).
+    """
+    X0, Q, var, B1 = _centroid_planes(X0, Q, var)
+    X0p, Qp, varp, B2 = _centroid_planes(X0p, Qp, varp, "p")
+    if B1 or B2:
+        raise ShapeError("two_step_covariance takes one configuration (no batch axes)")
+    I = X0.shape[0]
+    if X0p.shape[0] != I or I < 4:
+        raise InsufficientDataError("need the same number I >= 4 of planes in both clouds")
+    R = check_rotation(R, "R", atol=1e-6)
+    T = check_vectors(T, 3, "T")
+    lam = check_positive(lam, "lam")
+    p = _weights(weights_rot, (I,))
+    w = _weights(weights_dist, (I,))
+    N, q1, q2 = Q[:, :, 2], Q[:, :, 0], Q[:, :, 1]
+    m = N @ R.T                                                     # R N_i
+    sgn = np.sign(_dot(Qp[:, :, 2], m))
+    sgn = np.where(sgn == 0, 1.0, sgn)
+    Jn = np.stack([np.zeros_like(q1), q1, q2], -1)                  # dN_i / de_i (I, 3, 3)
+    Jnp = sgn[:, None, None] * np.stack([np.zeros_like(q1), Qp[:, :, 0], Qp[:, :, 1]], -1)
+    Js = np.stack([np.ones(I), _dot(X0, q1), _dot(X0, q2)], -1)     # dS_i / de_i (I, 3)
+    Jsp = sgn[:, None] * np.stack([np.ones(I), _dot(X0p, Qp[:, :, 0]), _dot(X0p, Qp[:, :, 1])],
+                                  -1)
+    # rotation: dc_i = S(m_i) (R dN_i - dN'_i), as a map of e = [e_1..e_I, e'_1..e'_I]
+    Sm = skew(m)
+    dc = np.zeros((I, 3, 2 * I, 3))
+    dc[np.arange(I), :, np.arange(I), :] = Sm @ R @ Jn
+    dc[np.arange(I), :, I + np.arange(I), :] = -Sm @ Jnp
+    dc = (np.sqrt(p)[:, None, None, None] * dc).reshape(3 * I, 6 * I)
+    Np_al = m                                                       # true N'_i = R N_i
+    Bm = (np.sqrt(p)[:, None, None, None]
+          * (N[:, None, :, None] * skew(Np_al)[:, :, None, :])).reshape(3 * I, 9)
+    dr = -np.linalg.pinv(Bm.T @ Bm, rcond=1e-10, hermitian=True) @ Bm.T @ dc   # (9, 6I)
+    dR = np.swapaxes(dr.T.reshape(6 * I, 3, 3), -1, -2)             # column-major unvec
+    K = dR @ R.T
+    Kskew = 0.5 * (K - np.swapaxes(K, -1, -2))
+    Lrot = np.stack([Kskew[:, 2, 1], Kskew[:, 0, 2], Kskew[:, 1, 0]], 0)   # (3, 6I)
+    # translation and scale
+    S = _dot(N, X0)
+    B2m = np.c_[m, S]
+    Nm2 = (B2m * w[:, None]).T @ B2m
+    drho = np.zeros((I, 6 * I))
+    drho[np.arange(I)[:, None], 3 * (I + np.arange(I))[:, None] + np.arange(3)] = Jsp
+    drho[np.arange(I)[:, None], 3 * np.arange(I)[:, None] + np.arange(3)] = (
+        -np.einsum("j,jk,ika->ia", T, R, Jn) - lam * Js)
+    drho -= np.cross(m, T) @ Lrot
+    # the distances of the second cloud are referred to its conditioning centre c' (Sect. 8.1),
+    # which adds (dm_i - dN'_i)^T c' with dm_i = dtheta x m_i + R dN_i
+    Ap_true = np.c_[Qp[:, :, 2] * sgn[:, None], -sgn * _dot(Qp[:, :, 2], X0p)]
+    cp = _plane_frame(Ap_true, "the planes of the second cloud")[0]
+    drho += np.cross(m, cp) @ Lrot
+    drho[np.arange(I)[:, None], 3 * np.arange(I)[:, None] + np.arange(3)] += (
+        np.einsum("j,jk,ika->ia", cp, R, Jn))
+    drho[np.arange(I)[:, None], 3 * (I + np.arange(I))[:, None] + np.arange(3)] -= (
+        np.einsum("j,ija->ia", cp, Jnp))
+    Lts = np.linalg.solve(Nm2, (B2m * w[:, None]).T @ drho)          # (4, 6I)
+    L = np.concatenate([Lrot, Lts], 0)
+    Sig = np.concatenate([var.ravel(), varp.ravel()])
+    return (L * Sig) @ L.T
 
 
 # ----------------------------------------------------------------------------------------------
