@@ -10,6 +10,7 @@ from pcvnotes import stats
 from pcvnotes.errors import (
     DegenerateGeometryError,
     InsufficientDataError,
+    InvalidValueError,
     ShapeError,
 )
 from pcvnotes.lie import so3_exp
@@ -319,8 +320,19 @@ def test_mean_plane_algebraic_exact_and_sandwich():
     s = np.sign(Am[:3] @ At[:3])
     d = (Ak * np.sign(Ak[:, :3] @ At[:3])[:, None] - s * Am) @ Jt
     assert stats.test_covariance(d, Jt.T @ Cm @ Jt, mean=np.zeros(3)).accepted
-    with pytest.raises(DegenerateGeometryError):
-        pl.mean_plane_algebraic(np.c_[A[:, :3], np.zeros(I)], np.eye(4) * np.ones((I, 1, 1)))
+    # the canonical frame makes the mean independent of the origin, also through the origin
+    C = pl.homogeneous_covariance(X0, Q, var)
+    t = np.array([1.0, 2.0, 3.0])
+    A0 = pl.homogeneous_from_centroid(X0 - p.X0, Q[..., :, 2])         # mean plane through 0
+    A1 = pl.homogeneous_from_centroid(X0 - p.X0 + t, Q[..., :, 2])
+    Ak0, _ = pl.mean_plane_algebraic(pl.homogeneous_from_centroid(Xo[0] - p.X0, Qo[0, :, :, 2]),
+                                     pl.homogeneous_covariance(Xo[0] - p.X0, Qo[0], var))
+    Ak1, _ = pl.mean_plane_algebraic(pl.homogeneous_from_centroid(Xo[0] - p.X0 + t,
+                                                                  Qo[0, :, :, 2]),
+                                     pl.homogeneous_covariance(Xo[0] - p.X0 + t, Qo[0], var))
+    np.testing.assert_allclose(Ak1[:3], Ak0[:3], atol=1e-12)
+    np.testing.assert_allclose(Ak1[3], Ak0[3] - Ak0[:3] @ t, atol=1e-12)
+    assert np.all(np.isfinite(pl.mean_plane_algebraic(A0, C)[1])) and A1.shape == A0.shape
 
 
 @settings(max_examples=40, deadline=None)
@@ -351,3 +363,196 @@ def test_property_plane_fit_is_equivariant_under_motion(seed, r, T):
     np.testing.assert_allclose(g.X0, R @ f.X0 + T, atol=1e-9)
     np.testing.assert_allclose(g.var, f.var, rtol=1e-8)
     assert abs(abs(g.normal @ (R @ f.normal)) - 1) < 1e-9
+
+
+
+# --- weights, invariance, direct motion, insertion test, analytic two-step covariance -----------
+
+def _noisy_pairs(rng, I=7, noise=1e-2):
+    R, T, lam = so3_exp(np.array([0.3, -0.2, 0.6])), np.array([0.5, -1.0, 2.0]), 1.4
+    A = _random_planes(rng, I)
+    Ap = pl.transform_planes(pl.similarity_matrix(R, T, lam), A)
+    return A + noise * rng.standard_normal(A.shape), Ap + noise * rng.standard_normal(A.shape)
+
+
+def test_weights_act_linearly_like_repeated_pairs():
+    """A weight of 3 on a pair equals the pair taken three times with weight 1, exactly: the
+    weights enter (8.22)/(8.26)/(8.33) linearly in the normal equations, not squared or
+    inverted (noisy data, so the weights matter)."""
+    rng = np.random.default_rng(21)
+    A, Ap = _noisy_pairs(rng)
+    w = np.array([3.0, 1, 1, 1, 1, 1, 1])
+    rep = np.r_[0, 0, 0, 1:7]
+    N, Np = A[:, :3], Ap[:, :3]
+    for fn in (pl.rotation_from_normals, pl.rotation_from_normals_sign_free):
+        np.testing.assert_allclose(fn(N, Np, w), fn(N[rep], Np[rep]), atol=1e-12)
+        assert not np.allclose(fn(N, Np, w), fn(N, Np), atol=1e-6)      # the weights matter
+    R = pl.rotation_from_normals_sign_free(N, Np)
+    Apo = pl.orient_plane_pairs(A, Ap, R)
+    Tw, lw = pl.translation_scale_from_planes(A, Apo, R, w)
+    Tr, lr = pl.translation_scale_from_planes(A[rep], Apo[rep], R)
+    np.testing.assert_allclose(Tw, Tr, atol=1e-12)
+    np.testing.assert_allclose(lw, lr, atol=1e-12)
+    assert not np.allclose(Tw, pl.translation_scale_from_planes(A, Apo, R)[0], atol=1e-6)
+
+
+def test_weighted_sign_free_rotation_precision_monte_carlo():
+    """The inverse-variance weighted sign-free rotation has the analytic first-order covariance
+    of two_step_covariance; 8000 samples, entrywise test, alpha = 0.001."""
+    rng = np.random.default_rng(22)
+    X0, Q, var, X0p, Qp, R, T, lam = _similarity_scene(rng)
+    wr = 1 / (var[:, 1] + var[:, 2])
+    wd = 1 / (2 * var[:, 0])
+    C = pl.two_step_covariance(X0, Q, var, X0p, Qp, var, R, T, lam, wr, wd)
+    K = 8000
+    a, Qa = pl.perturb_centroid_planes(X0, Q, rng.standard_normal((K, 6, 3)) * np.sqrt(var))
+    b, Qb = pl.perturb_centroid_planes(X0p, Qp, rng.standard_normal((K, 6, 3)) * np.sqrt(var))
+    A1 = pl.homogeneous_from_centroid(a, Qa[..., :, 2])
+    A2 = pl.homogeneous_from_centroid(b, Qb[..., :, 2])
+    Rk, Tk, lk = pl.similarity_from_planes_two_step(A1, A2, weights_rot=wr, weights_dist=wd)
+    from pcvnotes.lie import so3_log
+    d = np.c_[so3_log(Rk @ R.T), Tk, lk]
+    res = stats.test_covariance_entries(d, C, mean=np.r_[np.zeros(3), T, lam])
+    assert res.accepted, res
+    assert stats.power(res).min >= 0.9
+
+
+def _similarity_scene(rng):
+    R, T, lam = so3_exp(np.array([0.3, -0.5, 0.4])), np.array([2.0, -1.0, 0.5]), 1.3
+    N = np.array([[1, 0, 0.1], [0, 1, 0.05], [0, 0.1, 1], [-0.7, 0, 0.7], [0.6, 0.8, 0.1],
+                  [0.1, -0.6, 0.8]], float)
+    Q = _frames_for(N)
+    X0 = rng.uniform(-1.5, 1.5, (6, 3))
+    var = np.tile([5e-3**2, 2e-3**2, 4e-3**2], (6, 1)) * np.array([1, 4, 0.25, 9, 1, 0.5])[:, None]
+    return X0, Q, var, lam * X0 @ R.T + T, R @ Q, R, T, lam
+
+
+def _frames_for(N):
+    N = N / np.linalg.norm(N, axis=1, keepdims=True)
+    q1 = np.cross(N, [0.3, 0.5, 0.8])
+    q1 /= np.linalg.norm(q1, axis=1, keepdims=True)
+    return np.stack([q1, np.cross(N, q1), N], -1)
+
+
+def test_two_step_covariance_equals_numerical_propagation():
+    rng = np.random.default_rng(23)
+    X0, Q, var, X0p, Qp, R, T, lam = _similarity_scene(rng)
+    wr, wd = 1 / (var[:, 1] + var[:, 2]), 1 / (2 * var[:, 0])
+    from pcvnotes.lie import so3_log
+
+    def f(e):
+        a, Qa = pl.perturb_centroid_planes(X0, Q, e[:18].reshape(6, 3))
+        b, Qb = pl.perturb_centroid_planes(X0p, Qp, e[18:].reshape(6, 3))
+        Rk, Tk, lk = pl.similarity_from_planes_two_step(
+            pl.homogeneous_from_centroid(a, Qa[:, :, 2]),
+            pl.homogeneous_from_centroid(b, Qb[:, :, 2]), weights_rot=wr, weights_dist=wd)
+        return np.r_[so3_log(Rk @ R.T), Tk, lk]
+    h = 1e-7
+    J = np.array([(f(h * e) - f(-h * e)) / (2 * h) for e in np.eye(36)]).T
+    C_num = J @ np.diag(np.r_[var.ravel(), var.ravel()]) @ J.T
+    C = pl.two_step_covariance(X0, Q, var, X0p, Qp, var, R, T, lam, wr, wd)
+    np.testing.assert_allclose(C, C_num, atol=1e-6 * np.abs(C).max())
+
+
+def test_invariance_to_origin_and_unit():
+    rng = np.random.default_rng(24)
+    P = np.c_[rng.uniform(-1, 1, (20, 2)), 1e-2 * rng.standard_normal(20)]
+    f0 = pl.fit_plane_isotropic(P)
+    for t in (1e7, -1e8):
+        f = pl.fit_plane_isotropic(P + t)
+        assert abs(abs(f.normal @ f0.normal) - 1) < 1e-14
+        np.testing.assert_allclose(f.X0 - t, f0.X0, atol=1e-14 * abs(t))
+        np.testing.assert_allclose(f.var, f0.var, rtol=1e-6)
+    with pytest.raises(DegenerateGeometryError):          # moments about a distant origin
+        pl.centroid_from_moments(pl.plane_moments(P + 1e8))
+    o = np.full(3, 1e8)
+    f = pl.centroid_from_moments(pl.plane_moments(P + 1e8, origin=o), origin=o)
+    np.testing.assert_allclose(f.X0 - 1e8, f0.X0, atol=1e-6)
+    A, Ap = _noisy_pairs(rng, noise=1e-3)
+    t, tp = np.array([1e7, -2e7, 3e6]), np.array([-5e6, 1e7, 2e7])
+
+    def moved(A, t, k=1.0):
+        return np.c_[A[:, :3], k * (A[:, 3] - A[:, :3] @ t)]
+    for fn in (pl.similarity_from_planes_one_step, pl.similarity_from_planes_two_step,
+               lambda a, b: pl.similarity_from_four_planes(a[:4], b[:4])):
+        R0, T0, l0 = fn(A, Ap)
+        R1, T1, l1 = fn(moved(A, t), moved(Ap, tp))
+        np.testing.assert_allclose(R1, R0, atol=1e-7)
+        np.testing.assert_allclose(T1 - tp + l1 * R1 @ t, T0, atol=1e-15 * 3e7)
+        np.testing.assert_allclose(l1, l0, rtol=1e-7)
+        for k in (1e-6, 1e6):
+            R2, T2, l2 = fn(moved(A, 0 * t, k), moved(Ap, 0 * t, k))
+            np.testing.assert_allclose(R2, R0, atol=1e-12)
+            np.testing.assert_allclose(T2 / k, T0, atol=1e-12)
+            np.testing.assert_allclose(l2, l0, rtol=1e-12)
+
+
+def test_degenerate_normals_are_refused():
+    N = np.array([[0, 0, 1.0]] * 4) + 1e-14
+    with pytest.raises(DegenerateGeometryError):
+        pl.rotation_from_normals(N, N)
+    N2 = np.array([[1.0, 0, 0], [0, 1, 0], [1, 1, 0]])
+    pl.rotation_from_normals(N2, N2)                     # two directions: proper rotation fine
+    with pytest.raises(DegenerateGeometryError):
+        pl.rotation_from_normals(N2, N2, proper=False)   # the reflection is not determined
+    with pytest.raises(InvalidValueError):
+        pl.fit_planes_correlated(np.ones((6, 3)), np.eye(18), labels=[0, 0, 0, .5, .5, .5])
+
+
+def test_direct_motion_from_planes_exact_and_sign_free():
+    rng = np.random.default_rng(25)
+    R, T = so3_exp(np.array([0.3, -0.4, 0.5])), np.array([1.0, 2.0, -1.0])
+    Q = _frames(rng, 5)
+    X0 = rng.uniform(-2, 2, (5, 3))
+    X0p, Np = X0 @ R.T + T, Q[..., :, 2] @ R.T
+    # any point of the plane will do for the translation (6.155): move along the planes
+    X0p = X0p + np.cross(Np, rng.standard_normal((5, 3)))
+    for consistent, flips in ((True, 1.0), (False, np.array([1, -1, 1, -1, -1.0])[:, None])):
+        Rh, Th = pl.motion_from_planes_direct(X0, Q[..., :, 2], X0p, Np * flips,
+                                              consistent=consistent)
+        np.testing.assert_allclose(Rh, R, atol=1e-12)
+        np.testing.assert_allclose(Th, T, atol=1e-12)
+
+
+def test_patch_insertion_statistic_is_chi2_3():
+    import scipy.stats as sst
+    rng = np.random.default_rng(26)
+    p = _plane()
+    X1, _ = pl.sample_plane_points(p, 30, (3, 1), 0.0, rng)
+    X2 = p.X0 + 2.5 * p.Q[:, 0] + rng.uniform(-1, 1, (15, 2)) @ p.Q[:, :2].T
+    K, s = 3000, 0.01
+    mean = pl.fit_plane_isotropic(X1 + s * rng.standard_normal((K, 30, 3)), s)
+    patch = pl.fit_plane_isotropic(X2 + s * rng.standard_normal((K, 15, 3)), s)
+    T, pv = pl.patch_insertion_test(patch, mean)
+    res = stats.test_distribution(T, sst.chi2(3).cdf)
+    assert res.accepted, res
+    assert not stats.test_distribution(T, sst.chi2(2).cdf).accepted
+    assert np.allclose(pv, sst.chi2(3).sf(T))
+    tilted = pl.CentroidPlane(patch.X0, so3_exp(np.array([0.0, 0.05, 0.0])) @ patch.Q,
+                              patch.var)
+    assert np.mean(pl.patch_insertion_test(tilted, mean)[1] < 1e-3) > 0.99
+
+
+
+def test_algebraic_mean_sandwich_equals_numerical_propagation():
+    """The sandwich (6.113)-(6.119) is the first-order covariance of the algebraic mean: it
+    equals the propagation through a numerical Jacobian of the estimator itself."""
+    rng = np.random.default_rng(27)
+    p = _plane()
+    I = 5
+    X0 = p.X0 + rng.uniform(-2, 2, (I, 2)) @ p.Q[:, :2].T
+    Q = p.Q @ so3_exp(np.c_[np.zeros((I, 2)), rng.uniform(-3, 3, I)])   # same plane, own axes
+    var = np.tile([1e-4, 1e-4, 4e-4], (I, 1)) * rng.uniform(0.5, 2, (I, 1))
+
+    def mean_of(e):
+        Xo, Qo = pl.perturb_centroid_planes(X0, Q, e.reshape(I, 3))
+        A, _ = pl.mean_plane_algebraic(pl.homogeneous_from_centroid(Xo, Qo[:, :, 2]),
+                                       pl.homogeneous_covariance(Xo, Qo, var))
+        return A
+    A0 = mean_of(np.zeros(3 * I))
+    _, C = pl.mean_plane_algebraic(pl.homogeneous_from_centroid(X0, Q[:, :, 2]),
+                                   pl.homogeneous_covariance(X0, Q, var))
+    h = 1e-6
+    J = np.array([(mean_of(h * e) - mean_of(-h * e)) / (2 * h) for e in np.eye(3 * I)]).T
+    np.testing.assert_allclose(J @ np.diag(var.ravel()) @ J.T, C, atol=1e-6 * np.abs(C).max())
+    assert np.linalg.matrix_rank(C, tol=1e-9 * np.abs(C).max()) == 3 and A0.shape == (4,)

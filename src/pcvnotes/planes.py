@@ -850,7 +850,7 @@ def _euclidean_planes(A, name, min_count=None):
     return A / n
 
 
-def _plane_frame(A, name):
+def _plane_frame(A, name, weights=None):
     """Conditioning frame of Euclidean planes (..., I, 4) (note 8, Sect. 8.1): the centre ``c``
     is the point closest to all planes in the least squares sense, the scale ``s`` the RMS
     distance of ``c`` from the planes; in the frame ``X_c = (X - c) / s`` the planes have
@@ -860,20 +860,22 @@ def _plane_frame(A, name):
     Raises DegenerateGeometryError for coplanar (or parallel) normals, which leave the
     translation undetermined (Sect. 8.4)."""
     N, S = A[..., :3], -A[..., 3]
-    NtN = np.swapaxes(N, -1, -2) @ N
+    w = np.ones(S.shape) if weights is None else weights
+    NtN = np.swapaxes(N * w[..., None], -1, -2) @ N
     ev = np.linalg.eigvalsh(NtN)
     if np.any(ev[..., 0] <= _RTOL_DEGENERATE * ev[..., -1]):
         raise DegenerateGeometryError(f"the normals of {name} are coplanar or parallel: the "
                                       "translation is not determined (Sect. 8.4)")
-    c = np.linalg.solve(NtN, (np.swapaxes(N, -1, -2) @ S[..., None]))[..., 0]
+    c = np.linalg.solve(NtN, (np.swapaxes(N * w[..., None], -1, -2) @ S[..., None]))[..., 0]
     r = S - _dot(N, c[..., None, :])
-    s = np.sqrt(np.mean(r**2, axis=-1))
+    s = np.sqrt(np.sum(w * r**2, axis=-1) / np.sum(w, axis=-1))
     return c, s, r
 
 
-def _conditioned(A, name, need_scale=True):
-    """Euclidean planes, their frame ``(c, s)`` and the conditioned planes ``[N; -S_c]``."""
-    c, s, r = _plane_frame(A, name)
+def _conditioned(A, name, need_scale=True, weights=None):
+    """Euclidean planes, their frame ``(c, s)`` and the conditioned planes ``[N; -S_c]``
+    (frame weighted by ``weights``, so that a weight acts like a repeated plane)."""
+    c, s, r = _plane_frame(A, name, weights)
     if need_scale and np.any(s <= _RTOL_DEGENERATE * np.max(np.abs(A[..., 3]), axis=-1)):
         raise DegenerateGeometryError(f"the planes of {name} meet in one point: the scale is "
                                       "not determined (Sect. 8.4)")
@@ -1083,9 +1085,9 @@ def translation_scale_from_planes(A, Ap, R, weights=None):
     """
     A, Ap = _pair(A, Ap, 4)
     R = check_matrices(R, (3, 3), "R")
-    Ac, c, s = _conditioned(A, "A")
-    Apc, cp, sp = _conditioned(Ap, "Ap")
-    w = _weights(weights, Ac.shape[:-1])
+    w = _weights(weights, A.shape[:-1])
+    Ac, c, s = _conditioned(A, "A", weights=w)
+    Apc, cp, sp = _conditioned(Ap, "Ap", weights=w)
     Nr = (R[..., None, :, :] @ Ac[..., :3, None])[..., 0]
     Bm = np.concatenate([Nr, -Ac[..., 3:]], -1)
     b = -Apc[..., 3]
@@ -1203,7 +1205,7 @@ def two_step_covariance(X0, Q, var, X0p, Qp, varp, R, T, lam, weights_rot=None,
     # the distances of the second cloud are referred to its conditioning centre c' (Sect. 8.1),
     # which adds (dm_i - dN'_i)^T c' with dm_i = dtheta x m_i + R dN_i
     Ap_true = np.c_[Qp[:, :, 2] * sgn[:, None], -sgn * _dot(Qp[:, :, 2], X0p)]
-    cp = _plane_frame(Ap_true, "the planes of the second cloud")[0]
+    cp = _plane_frame(Ap_true, "the planes of the second cloud", w)[0]
     drho += np.cross(m, cp) @ Lrot
     drho[np.arange(I)[:, None], 3 * np.arange(I)[:, None] + np.arange(3)] += (
         np.einsum("j,jk,ika->ia", cp, R, Jn))
