@@ -93,6 +93,15 @@ def _dot(a, b):
     return np.einsum("...i,...i->...", a, b)
 
 
+def _check_orthogonal(R, name="R"):
+    """``R`` (..., 3, 3) orthogonal (a rotation or a reflection)."""
+    R = check_matrices(R, (3, 3), name)
+    err = np.abs(np.swapaxes(R, -1, -2) @ R - np.eye(3)).max(initial=0.0)
+    if err > 1e-6:
+        raise NotARotationError(f"{name} is not orthogonal (max |R^T R - I| = {err:.2e})")
+    return R
+
+
 # ----------------------------------------------------------------------------------------------
 # centroid form (note 6)
 
@@ -1061,10 +1070,7 @@ def orient_plane_pairs(A, Ap, R):
     """Flip the sign of ``A'_i`` where ``N'_i^T R N_i < 0``, making the normals consistent."""
     A = check_vectors(A, 4, "A")
     Ap = check_vectors(Ap, 4, "Ap")
-    R = check_matrices(R, (3, 3), "R")
-    err = np.abs(np.swapaxes(R, -1, -2) @ R - np.eye(3)).max()
-    if err > 1e-6:
-        raise NotARotationError(f"R is not orthogonal (max |R^T R - I| = {err:.2e})")
+    R = _check_orthogonal(R)
     check_batch(A=(A, 1), Ap=(Ap, 1), R=(R[..., None, :, :], 2))
     s = np.sign(_dot(Ap[..., :3], (R[..., None, :, :] @ A[..., :3, None])[..., 0]))
     s = np.where(s == 0, 1.0, s)
@@ -1084,7 +1090,7 @@ def translation_scale_from_planes(A, Ap, R, weights=None):
     Raises DegenerateGeometryError for coplanar normals or planes through one point (8.4).
     """
     A, Ap = _pair(A, Ap, 4)
-    R = check_matrices(R, (3, 3), "R")
+    R = _check_orthogonal(R)
     w = _weights(weights, A.shape[:-1])
     Ac, c, s = _conditioned(A, "A", weights=w)
     Apc, cp, sp = _conditioned(Ap, "Ap", weights=w)
@@ -1492,7 +1498,7 @@ def motion_from_planes(X0, Q, var, X0p, Qp, varp, R0=None, T0=None, tol=1e-7, ma
         raise InsufficientDataError("a motion from planes needs at least three plane pairs")
     tol = check_positive(tol, "tol")
     maxiter = check_integer(maxiter, "maxiter", minimum=1)
-    B = np.broadcast_shapes(B1, B2)
+    B = check_batch(X0=(X0, 2), X0p=(X0p, 2), Q=(Q, 3), Qp=(Qp, 3))
     # centre both clouds, scale by the spread of the first (a motion keeps the scale)
     c = X0.mean(-2)
     cp = X0p.mean(-2)
