@@ -556,3 +556,17 @@ def test_algebraic_mean_sandwich_equals_numerical_propagation():
     J = np.array([(mean_of(h * e) - mean_of(-h * e)) / (2 * h) for e in np.eye(3 * I)]).T
     np.testing.assert_allclose(J @ np.diag(var.ravel()) @ J.T, C, atol=1e-6 * np.abs(C).max())
     assert np.linalg.matrix_rank(C, tol=1e-9 * np.abs(C).max()) == 3 and A0.shape == (4,)
+
+
+def test_two_step_consistent_reproduces_a_reflection_only_without_properness():
+    rng = np.random.default_rng(28)
+    A = _random_planes(rng, 6)
+    M = np.diag([1.0, 1.0, -1.0]) @ so3_exp(np.array([0.2, 0.1, -0.3]))
+    H = np.eye(4)
+    H[:3, :3], H[:3, 3] = M, [0.5, 0.2, -0.1]
+    Ap = pl.transform_planes(H, A)
+    R, T, lam = pl.similarity_from_planes_two_step(A, Ap, consistent=True, proper=False)
+    np.testing.assert_allclose(R, M, atol=1e-10)
+    np.testing.assert_allclose(T, H[:3, 3], atol=1e-10)
+    R2, _, _ = pl.similarity_from_planes_two_step(A, Ap, consistent=True)
+    assert np.linalg.det(R2) > 0

@@ -1109,7 +1109,7 @@ def translation_scale_from_planes(A, Ap, R, weights=None):
 
 
 def similarity_from_planes_two_step(A, Ap, weights_rot=None, weights_dist=None,
-                                    consistent=False):
+                                    consistent=False, proper=True):
     """Two-step direct similarity from I >= 4 plane pairs (Sect. 8.3.2).
 
     Rotation from the normals: with ``consistent`` by (8.20)-(8.24), otherwise sign-free by
@@ -1117,11 +1117,13 @@ def similarity_from_planes_two_step(A, Ap, weights_rot=None, weights_dist=None,
     oriented consistently (:func:`orient_plane_pairs`) and ``T``, ``lambda`` follow from the
     distances with the weights ``weights_dist`` (``w_i`` of (8.31)-(8.33),
     :func:`translation_scale_from_planes`). Returns ``(R, T, lambda)`` with
-    ``X' = lambda R X + T``.
+    ``X' = lambda R X + T``. With ``consistent`` and ``proper=False`` the rotation step may
+    return a reflection, as Table 8.1 allows for consistent normals; the sign-free rotation is
+    always proper.
     """
     A, Ap = _pair(A, Ap, 4)
     if consistent:
-        R = rotation_from_normals(A[..., :3], Ap[..., :3], weights_rot)
+        R = rotation_from_normals(A[..., :3], Ap[..., :3], weights_rot, proper=proper)
     else:
         R = rotation_from_normals_sign_free(A[..., :3], Ap[..., :3], weights_rot)
     Ap = orient_plane_pairs(A, Ap, R)
@@ -1458,7 +1460,7 @@ def motion_from_planes_direct(X0, N, X0p, Np, weights_rot=None, weights_dist=Non
     return R, T
 
 
-def motion_from_planes(X0, Q, var, X0p, Qp, varp, R0=None, T0=None, tol=1e-7, maxiter=30):
+def motion_from_planes(X0, Q, var, X0p, Qp, varp, R0=None, T0=None, tol=1e-9, maxiter=30):
     """Optimal motion ``X' = R X + T`` from corresponding planes in centroid form (note 6,
     Sect. 6.5.3, Gauss-Helmert model).
 
@@ -1468,8 +1470,8 @@ def motion_from_planes(X0, Q, var, X0p, Qp, varp, R0=None, T0=None, tol=1e-7, ma
 
     the observations are both planes with their reduced covariances ``Diag(var_i)``,
     ``Diag(var'_i)`` (6.170); parameters ``dx = [dtheta, dT]`` with ``R := R(dtheta) R`` (6.172).
-    Solved by :func:`pcvnotes.ghm.gauss_helmert` (numerical Jacobians through the manifold
-    updates; their rounding limits the attainable ``tol`` to about 1e-8). The constraints do not
+    Solved by :func:`pcvnotes.ghm.gauss_helmert` with the analytic Jacobians (6.166)-(6.168)
+    (for this direction, in the reduced parameters of both planes). The constraints do not
     depend on the signs of the normals. The centroids are centred and scaled (by the RMS spread
     of the first set) before estimating, so the result does not depend on origin or unit.
 
@@ -1551,6 +1553,42 @@ def motion_from_planes(X0, Q, var, X0p, Qp, varp, R0=None, T0=None, tol=1e-7, ma
         return np.stack([_dot(Qb[..., :, 2], RX + T - b), _dot(Qb[..., :, 0], RN),
                          _dot(Qb[..., :, 1], RN)], -1)
 
+    def jac_x(x, y):
+        R = x[..., :9].reshape(x.shape[:-1] + (3, 3))[..., None, :, :]
+        a, Qa, _, Qb = unpack(y)
+        RX = (R @ a[..., None])[..., 0]
+        RN = (R @ Qa[..., :, 2:3])[..., 0]
+        out = np.zeros(RX.shape[:-1] + (3, 6))
+        # d(R a)/d(dtheta) = -S(R a) for R := R(dtheta) R: rows -n^T S(v) = (v x n)^T
+        out[..., 0, :3] = np.cross(RX, Qb[..., :, 2])
+        out[..., 0, 3:] = Qb[..., :, 2]
+        out[..., 1, :3] = np.cross(RN, Qb[..., :, 0])
+        out[..., 2, :3] = np.cross(RN, Qb[..., :, 1])
+        return out
+
+    def jac_y(x, y):
+        R = x[..., :9].reshape(x.shape[:-1] + (3, 3))[..., None, :, :]
+        a, Qa, b, Qb = unpack(y)
+        T = x[..., None, 9:12]
+        RQa = R @ Qa                                              # R [q1, q2, N] of plane a
+        n_b, q1_b, q2_b = Qb[..., :, 2], Qb[..., :, 0], Qb[..., :, 1]
+        d = (R @ a[..., None])[..., 0] + T - b
+        out = np.zeros(d.shape[:-1] + (3, 6))
+        # plane a: centroid along its normal (e_1), normal along q1, q2 (e_2, e_3), (6.10)
+        out[..., 0, 0] = _dot(n_b, RQa[..., :, 2])
+        out[..., 1, 1] = _dot(q1_b, RQa[..., :, 0])
+        out[..., 1, 2] = _dot(q1_b, RQa[..., :, 1])
+        out[..., 2, 1] = _dot(q2_b, RQa[..., :, 0])
+        out[..., 2, 2] = _dot(q2_b, RQa[..., :, 1])
+        # plane b: its frame rotates by e_2 q2 - e_3 q1, so dN = e_2 q1 + e_3 q2,
+        # dq1 = -e_2 N, dq2 = -e_3 N; its centroid moves along N by e_1
+        out[..., 0, 3] = -1.0
+        out[..., 0, 4] = _dot(q1_b, d)
+        out[..., 0, 5] = _dot(q2_b, d)
+        out[..., 1, 4] = -_dot(n_b, RQa[..., :, 2])
+        out[..., 2, 5] = -_dot(n_b, RQa[..., :, 2])
+        return out
+
     def update_x(x, dx):
         R = x[..., :9].reshape(x.shape[:-1] + (3, 3))
         Rn = so3_exp(dx[..., :3]) @ R
@@ -1571,8 +1609,8 @@ def motion_from_planes(X0, Q, var, X0p, Qp, varp, R0=None, T0=None, tol=1e-7, ma
                                  _dot(Ql[..., :, 1], Ny)], -1))
         return np.concatenate(out, -1)
 
-    res = gauss_helmert(g, l, cov, x0, update_x=update_x, update_y=update_y, residual=residual,
-                        tol=tol, maxiter=maxiter, dof_x=6)
+    res = gauss_helmert(g, l, cov, x0, jac_x=jac_x, jac_y=jac_y, update_x=update_x,
+                        update_y=update_y, residual=residual, tol=tol, maxiter=maxiter, dof_x=6)
     R = res.x[..., :9].reshape(B + (3, 3))
     Rc = (R @ c[..., None])[..., 0]
     T = s[..., None] * res.x[..., 9:] + cp - Rc
