@@ -96,8 +96,16 @@ chapter: $(STAMP)
 
 execute: book
 
+# chapters are linted as the Python they run (jupytext percent format); long Markdown lines and
+# bare expressions (a notebook displays them) are not errors there
+LINT_BUILD := _build/lint
 lint: $(STAMP)
 	$(BIN)/ruff check src tests .ci book/_ext benchmarks
+	@rm -rf $(LINT_BUILD) && mkdir -p $(LINT_BUILD)
+	@for ch in $(CHAPTERS); do \
+	  $(BIN)/jupytext --quiet --to py:percent --output $(LINT_BUILD)/$$(basename $${ch%.md}).py $$ch; \
+	done
+	$(BIN)/ruff check --config "lint.extend-ignore = ['E402', 'E501', 'B018']" $(LINT_BUILD)/*.py
 
 bench: $(STAMP)
 	$(BIN)/pytest benchmarks tests --benchmark-enable --benchmark-only -p no:cacheprovider
