@@ -190,6 +190,8 @@ def _blocks(batch, arrays, kernel):
             flat.append((a.reshape(tail), False))
         else:
             flat.append((np.broadcast_to(a, batch + tail).reshape((n,) + tail), True))
+    if not any(b for _, b in flat):                                # one problem: n = 1
+        flat[0] = (flat[0][0][None], True)
     parts = [kernel(*[a[i:i + _CHUNK] if b else a for a, b in flat])
              for i in range(0, n, _CHUNK)]
     out = []
@@ -305,7 +307,8 @@ def unit(v, name="v"):
         If a vector is exactly zero.
     """
     v = check_vectors(v, 3, name)
-    n2 = _norm2(v)[..., None]
+    with np.errstate(over="ignore", under="ignore"):
+        n2 = _norm2(v)[..., None]
     if np.all((n2 > 1e-280) & (n2 < 1e280)):                      # no under- or overflow
         return v / np.sqrt(n2)
     m = np.max(np.abs(v), axis=-1, keepdims=True)
@@ -443,18 +446,22 @@ def _front(cos, what="the rays"):
 def _weights_of_cov(cov_d, u):
     """Weight matrices of direction covariances in the tangent planes of ``u``.
 
-    ``W = (P Sigma P + u u^T)^{-1} - u u^T`` with ``P = I - u u^T``: the inverse of the
-    covariance restricted to the plane perpendicular to the ray (its radial part is
-    meaningless for a unit vector).
+    ``W = (P Sigma P + tau u u^T)^{-1} - u u^T / tau`` with ``P = I - u u^T`` and ``tau`` half
+    the trace of ``P Sigma P`` (which balances the two parts): the inverse of the covariance
+    restricted to the plane perpendicular to the ray (its radial part is meaningless for a unit
+    vector).
     """
     P = np.eye(3) - u[..., :, None] * u[..., None, :]
     uu = u[..., :, None] * u[..., None, :]
-    T = P @ cov_d @ P + uu
-    adj, det = _adj3(T)
+    C = P @ cov_d @ P
+    tau = 0.5 * np.trace(C, axis1=-2, axis2=-1)[..., None, None]
+    if np.any(~(tau > 0)):
+        raise DegenerateGeometryError("cov_d is zero across a ray")
+    adj, det = _adj3(C + tau * uu)
     if np.any(~(det > 0)):
         raise DegenerateGeometryError("cov_d is singular across a ray: give a covariance "
                                       "of rank 2 in the plane perpendicular to each direction")
-    return adj / det[..., None, None] - uu
+    return adj / det[..., None, None] - uu / tau
 
 
 def normal_matrix(X, Z, sigma=1.0, cov_d=None):
@@ -1074,7 +1081,7 @@ def _dlt_eig(m):
         mu[idx], p3[idx] = mus, n
         idx = idx[mv > 1e-11]
     tr = m[0, 0] + m[1, 1] + m[2, 2] + m[3, 3] - mu
-    return v, p3 / np.maximum(tr / 3, 1e-300) ** 3
+    return v, p3 / np.maximum((tr / 3) ** 3, 1e-300)
 
 
 def variance_factor(X, Z, d, sigma=1.0, printed=False):
