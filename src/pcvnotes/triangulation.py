@@ -446,22 +446,21 @@ def _front(cos, what="the rays"):
 def _weights_of_cov(cov_d, u):
     """Weight matrices of direction covariances in the tangent planes of ``u``.
 
-    ``W = (P Sigma P + tau u u^T)^{-1} - u u^T / tau`` with ``P = I - u u^T`` and ``tau`` half
-    the trace of ``P Sigma P`` (which balances the two parts): the inverse of the covariance
-    restricted to the plane perpendicular to the ray (its radial part is meaningless for a unit
-    vector).
+    ``W = (P Sigma P + tau u u^T)^{-1}`` with ``P = I - u u^T`` and ``tau`` half the trace of
+    ``P Sigma P`` (which balances the two parts): on the plane perpendicular to the ray it is
+    the inverse of the covariance; its radial part (``u u^T / tau``, meaningless for a unit
+    vector) is removed by the projections ``P W P`` of the normal matrix.
     """
     P = np.eye(3) - u[..., :, None] * u[..., None, :]
-    uu = u[..., :, None] * u[..., None, :]
     C = P @ cov_d @ P
     tau = 0.5 * np.trace(C, axis1=-2, axis2=-1)[..., None, None]
     if np.any(~(tau > 0)):
         raise DegenerateGeometryError("cov_d is zero across a ray")
-    adj, det = _adj3(C + tau * uu)
+    adj, det = _adj3(C + tau * u[..., :, None] * u[..., None, :])
     if np.any(~(det > 0)):
         raise DegenerateGeometryError("cov_d is singular across a ray: give a covariance "
                                       "of rank 2 in the plane perpendicular to each direction")
-    return adj / det[..., None, None] - uu / tau
+    return adj / det[..., None, None]
 
 
 def normal_matrix(X, Z, sigma=1.0, cov_d=None):
