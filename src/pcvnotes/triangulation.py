@@ -909,14 +909,19 @@ def _calibration(cal, name="calibration"):
 def triangulate_dlt(P, x):
     """Homogeneous linear (DLT) triangulation from projection matrices and image points.
 
-    Stacks ``S(x_k) P_k X = 0`` for all K cameras (``x_k`` normalized to unit length) and takes
-    the homogeneous least-squares solution, as OpenCV's ``triangulatePoints`` does for two
-    views: the eigenvector of the smallest eigenvalue of the 4x4 normal matrix
-    ``M = sum_k P_k^T (I - x_k x_k^T) P_k`` (equivalently the right singular vector of the
-    stacked system). The scene is first normalized (origin at the centroid of the projection
-    centres, unit RMS distance of the centres, each ``P_k`` of unit norm), and the eigenvector
-    is found in closed form for all points at once: inverse iteration with the adjugate of
-    ``M``, then two Rayleigh-quotient steps (cubic convergence). Independent of the
+    Each image point is mapped to its scene direction ``d_k = N(H_k^{-1} x_k)`` (note 10,
+    (10.3), with the sign of ``det H_k`` so that ``d_k`` points at the scene), each camera to
+    its centre ``Z_k = -H_k^{-1} h_k`` (10.1), and the equations ``S(d_k) [I | -Z_k] X = 0`` of
+    all K cameras are solved in the homogeneous least-squares sense: the eigenvector of the
+    smallest eigenvalue of the 4x4 normal matrix ``M = sum_k [I | -Z_k]^T (I - d_k d_k^T)
+    [I | -Z_k]`` (equivalently the right singular vector of the stacked system). For
+    calibrated cameras ``P_k = R_k [I | -Z_k]`` this is exactly the stack ``S(x_k) P_k X = 0``
+    with unit ``x_k`` (OpenCV's ``triangulatePoints`` for two views, up to the weighting of its
+    rows); for pixel coordinates the mapping removes the dependence on the calibration and the
+    image units that Hartley's normalization addresses. The scene frame is normalized too
+    (origin at the centroid of the centres, unit RMS distance of the centres), and the
+    eigenvector is found in closed form for all points at once: inverse iteration with the
+    adjugate of ``M``, then Rayleigh-quotient steps (cubic convergence). Independent of the
     direction-based estimators, hence a cross-check (book {ref}`tri-sec-dlt`). Not
     statistically optimal.
 
@@ -937,9 +942,9 @@ def triangulate_dlt(P, x):
     InsufficientDataError
         K < 2.
     DegenerateGeometryError
-        Coincident projection centres, (nearly) parallel rays (the three largest eigenvalues of
-        the normalized ``M`` have ``l1 l2 l3 / (tr M / 3)^3 < 1e-13``), a point at infinity, or
-        rays that do not meet in front of the cameras.
+        A camera at infinity, coincident projection centres, (nearly) parallel rays (the three
+        largest eigenvalues of the normalized ``M`` have ``l1 l2 l3 / (tr M / 3)^3 < 1e-13``), a
+        point at infinity, or rays that do not meet in front of the cameras.
     """
     P = check_matrices(P, (3, 4), "P")
     if P.ndim < 3 or P.shape[-3] < 2:
@@ -956,38 +961,39 @@ def triangulate_dlt(P, x):
     if np.any(np.abs(detH) <= 1e-12 * np.abs(H).max(axis=(-2, -1)) ** 3):
         raise DegenerateGeometryError("a camera of P has a singular left 3x3 block (a camera "
                                       "at infinity); the DLT here needs finite cameras")
-    Zk = -np.linalg.solve(H, h[..., None])[..., 0]                 # (10.1)
+    Hinv = np.linalg.inv(H) * np.sign(detH)[..., None, None]
+    Zk = -np.einsum("...kij,...kj->...ki", Hinv, h) * np.sign(detH)[..., None]   # (10.1)
     c = Zk.mean(axis=-2)
     spread = np.sqrt(np.mean(np.sum((Zk - c[..., None, :]) ** 2, axis=-1), axis=-1))
     if np.any(spread <= 1e-12 * (np.abs(c).max(axis=-1) + np.abs(Zk).max(axis=(-2, -1)))):
         raise DegenerateGeometryError("the projection centres coincide: no base line")
-    # normalized cameras P' = P T, T = [[s I, c], [0, 1]], all scaled by one factor (a common
-    # factor keeps the weighting of the equations, hence the estimator, that of the plain DLT)
-    Hn = H * spread[..., None, None, None]
-    hn = np.einsum("...kij,...j->...ki", H, c) + h
-    Pn = np.concatenate([Hn, hn[..., None]], axis=-1)
-    Pn = Pn / np.sqrt(np.mean(np.sum(Pn * Pn, axis=(-2, -1)), axis=-1))[..., None, None, None]
-    sign = np.sign(detH)
+    d = _unit(np.einsum("...kij,...kj->...ki", Hinv, x))           # (10.3), oriented
+    Zn = (Zk - c[..., None, :]) / spread[..., None, None]           # normalized centres
 
-    def kernel(Pk, xk, sg):
-        # structure of arrays: q[k, i] = (P_k^T x_k)_i, M[i][j] entries of shape (n,)
-        q = np.einsum("...kij,...ki->...kj", Pk, xk)
-        n = int(np.prod(q.shape[:-2], dtype=np.int64))
-        shape = (n,)
-        q = np.moveaxis(q.reshape((n, K, 4)), 0, -1)               # (K, 4, n)
-        A0 = np.einsum("...kij,...kil->...jl", Pk, Pk)
-        A0 = np.moveaxis(np.broadcast_to(A0, shape + (4, 4)).reshape((n, 4, 4)), 0, -1)
-        M = {(i, j): A0[i, j] - np.einsum("kn,kn->n", q[:, i], q[:, j])
+    def kernel(Zb, db):
+        # structure of arrays: q_k = [I | -Z_k]^T d_k, M = sum_k (P_k^T P_k - q_k q_k^T)
+        n = _batch_size((Zb, 2), (db, 2))
+        Zs = np.moveaxis(np.broadcast_to(Zb, (n, K, 3)), 0, -1)     # (K, 3, n)
+        ds = np.moveaxis(np.broadcast_to(db, (n, K, 3)), 0, -1)
+        q = [ds[:, 0], ds[:, 1], ds[:, 2], -np.einsum("kin,kin->kn", Zs, ds)]
+        Pc = [None, None, None, -Zs]                                # columns of [I | -Z]
+
+        def a0(i, j):                                              # sum_k (P_k^T P_k)_ij
+            if i < 3 and j < 3:
+                return float(K) if i == j else 0.0
+            if i < 3:
+                return np.sum(Pc[3][:, i], axis=0)
+            return np.sum(np.sum(Zs * Zs, axis=1), axis=0)
+
+        M = {(i, j): a0(i, j) - np.einsum("kn,kn->n", q[i], q[j])
              for i in range(4) for j in range(i, 4)}
         v, ratio = _dlt_eig(M)
         flip = np.where(v[3] < 0, -1.0, 1.0)
         v = [flip * vi for vi in v]
-        sgn = np.moveaxis(np.broadcast_to(sg, shape + (K,)).reshape((n, K)), 0, -1)
-        front = sum(q[:, i] * v[i] for i in range(4)) * sgn
-        return (np.stack(v, -1).reshape(shape + (4,)), ratio.reshape(shape),
-                front.T.reshape(shape + (K,)))
+        front = sum(q[i] * v[i] for i in range(4))                  # d_k . (X - Z_k h_4)
+        return np.stack(v, -1), ratio, front.T
 
-    v, ratio, front = _blocks(batch, [(Pn, 3), (x, 2), (sign, 1)], kernel)
+    v, ratio, front = _blocks(batch, [(Zn, 2), (d, 2)], kernel)
     if np.any(ratio < 1e-13):
         raise DegenerateGeometryError(
             "the DLT system has a multiple null space: the rays are (nearly) parallel "
@@ -995,8 +1001,7 @@ def triangulate_dlt(P, x):
     w = v[..., 3]
     if np.any(np.abs(w) <= 1e-12):
         raise DegenerateGeometryError("the DLT solution is a point at infinity")
-    # cheirality: sign(det H_k) (x_k^T P_k h) h_4 > 0 for every k (h_4 > 0 by the choice above)
-    _front(front, "the image rays")
+    _front(front, "the image rays")                                # h_4 > 0 by the choice above
     return c + spread[..., None] * v[..., :3] / w[..., None]
 
 
