@@ -646,6 +646,19 @@ def _ml_step(X, Z, d, w):
     return m, g, u, cos
 
 
+def _converged(step, prev, tol, conv):
+    """Convergence test of the Gauss-Newton iterations, per point, on the largest correction
+    in units of its standard deviation: below ``tol``, or, below 1e-6, no longer halving (the
+    rounding level of the normal equations, reached before ``tol`` when the normal matrix is
+    ill-conditioned). A point that has converged stays converged (at the rounding level its
+    corrections fluctuate). Returns (all converged, the steps, the converged points)."""
+    ok = step <= tol
+    if prev is not None:
+        ok |= (step <= 1e-6) & (step >= 0.5 * prev)
+    conv = ok if conv is None else conv | ok
+    return bool(np.all(conv)), step, conv
+
+
 def _ml_kernel(Zc, d, sig, X0, tol, maxiter):
     """Gauss-Newton iteration of the ML triangulation for one block of points."""
     n = _batch_size((Zc, 2), (d, 2), (sig, 1), *([] if X0 is None else [(X0, 1)]))
@@ -655,7 +668,7 @@ def _ml_kernel(Zc, d, sig, X0, tol, maxiter):
     X = [np.broadcast_to(Xi, (n,)).copy() for Xi in X]
     scale = np.max(np.abs(Zc)) + np.max(np.abs(np.stack(X)), axis=0)
     floor = 64 * _EPS * scale
-    it, done = 0, False
+    it, done, prev, conv = 0, False, None, None
     what = "the normal matrix of the ML triangulation"
     while not done and it < maxiter:
         m, g, _, _ = _ml_step(X, Z, D, w)
@@ -664,8 +677,9 @@ def _ml_kernel(Zc, d, sig, X0, tol, maxiter):
         X = [X[i] + dX[i] for i in range(3)]
         it += 1
         sd = (np.sqrt(inv[0]), np.sqrt(inv[3]), np.sqrt(inv[5]))
-        done = all(bool(np.all((np.abs(dX[i]) <= tol * sd[i]) | (np.abs(dX[i]) <= floor)))
-                   for i in range(3))
+        step = np.max([np.where(np.abs(dX[i]) <= floor, 0.0, np.abs(dX[i]) / sd[i])
+                       for i in range(3)], axis=0)
+        done, prev, conv = _converged(step, prev, tol, conv)
     m, _, u, cos = _ml_step(X, Z, D, w)
     cov = _sym3_stack(_inv3_soa(*m, what))
     a = [u[i] - cos * D[i] for i in range(3)]                      # J J^T u, |a| = sin(theta)
@@ -723,7 +737,8 @@ def triangulate_ml(Z, d, sigma=1.0, x0=None, tol=1e-10, maxiter=20):
         Approximate point; default: the midpoint solution reweighted once (Sect. 10.5).
     tol : float
         Stop when every correction is below ``tol`` times its standard deviation, or below the
-        precision of the coordinates (64 eps times the size of the scene).
+        precision of the coordinates (64 eps times the size of the scene), or when corrections
+        below 1e-6 standard deviations stop decreasing (rounding).
     maxiter : int
 
     Returns
@@ -1305,7 +1320,7 @@ def triangulate_pinhole(calibration, R, Z, x, sigma_x=1.0, x0=None, tol=1e-10, m
         Approximate point (default: the DLT solution).
     tol : float
         Stop when every correction is below ``tol`` times its standard deviation (or below the
-        precision of the coordinates).
+        precision of the coordinates, or stagnates below 1e-6 standard deviations).
     maxiter : int
 
     Returns
@@ -1343,7 +1358,7 @@ def triangulate_pinhole(calibration, R, Z, x, sigma_x=1.0, x0=None, tol=1e-10, m
     def kernel(Hk, Zk, xk, wk, X):
         scale = np.max(np.abs(Zk), axis=(-2, -1)) + np.max(np.abs(X), axis=-1)
         floor = 64 * _EPS * scale[..., None]
-        it, done = 0, False
+        it, done, prev, conv = 0, False, None, None
         while not done and it < maxiter:
             N, A, pi, _ = _pinhole_normal(X, Hk, Zk, wk)
             Ninv = _spd3(N, "the normal matrix of the image coordinates")
@@ -1352,7 +1367,8 @@ def triangulate_pinhole(calibration, R, Z, x, sigma_x=1.0, x0=None, tol=1e-10, m
             X = X + dX
             it += 1
             sd = np.sqrt(np.diagonal(Ninv, axis1=-2, axis2=-1))
-            done = bool(np.all((np.abs(dX) <= tol * sd) | (np.abs(dX) <= floor)))
+            step = np.max(np.where(np.abs(dX) <= floor, 0.0, np.abs(dX) / sd), axis=-1)
+            done, prev, conv = _converged(step, prev, tol, conv)
         N, _, pi, z = _pinhole_normal(X, Hk, Zk, wk)
         omega = np.sum(wk * np.sum((pi - xk) ** 2, axis=-1), axis=-1)
         return (X, _spd3(N, "the normal matrix of the image coordinates"), omega, pi, z, it,
