@@ -213,6 +213,12 @@ def _soa_rays(a):
     return [np.ascontiguousarray(a[..., i].T) for i in range(3)]
 
 
+def _soa_dirs(d):
+    """Directions (n, K, 3) or (K, 3), normalized -> (AoS unit vectors, three arrays (K, n|1))."""
+    u = _unit_safe(d, "d")
+    return u, _soa_rays(u)
+
+
 def _soa_weights(w, K):
     """Per-ray weights (n, K or 1) or shared (K or 1,) -> (K, n) or (K, 1)."""
     w = w.T if w.ndim == 2 else w[:, None]
@@ -306,7 +312,11 @@ def unit(v, name="v"):
     DegenerateGeometryError
         If a vector is exactly zero.
     """
-    v = check_vectors(v, 3, name)
+    return _unit_safe(check_vectors(v, 3, name), name)
+
+
+def _unit_safe(v, name):
+    """Normalization of finite vectors, scale-free, refusing exact zeros."""
     with np.errstate(over="ignore", under="ignore"):
         n2 = _norm2(v)[..., None]
     if np.all((n2 > 1e-280) & (n2 < 1e280)):                      # no under- or overflow
@@ -379,14 +389,19 @@ def _sigmas(sigma, K, name="sigma"):
     return s if s.ndim else s[None]
 
 
-def _rays(Z, d, sigma=None):
-    """Checked centres (..., K, 3), unit directions (..., K, 3) and sigmas (..., K or 1)."""
+def _rays(Z, d, sigma=None, normalize=True):
+    """Checked centres (..., K, 3), directions (..., K, 3) and sigmas (..., K or 1).
+
+    With ``normalize=False`` the directions are only checked for shape and finiteness: the
+    blocked kernels normalize them block by block (:func:`_soa_dirs`), which keeps the
+    temporaries in cache."""
     Z = _centers(Z)
     K = Z.shape[-2]
     d = check_matrices(d, (K, 3), "d")
     if d.shape[-2] != K:
         raise ShapeError(f"d must have shape (..., {K}, 3) to match Z {Z.shape}, got {d.shape}")
-    d = unit(d, "d")
+    if normalize:
+        d = unit(d, "d")
     sig = None if sigma is None else _sigmas(sigma, K)
     arrays = {"Z": (Z, 2), "d": (d, 2)}
     if sig is not None:
@@ -561,12 +576,12 @@ def triangulate_midpoint(Z, d, weights=1.0):
     ------
     InsufficientDataError (K < 2), DegenerateGeometryError (parallel lines)
     """
-    Z, d, w, batch = _rays(Z, d, weights)
+    Z, d, w, batch = _rays(Z, d, weights, normalize=False)
     c = _shift(Z)
     arrays = [(Z - c[..., None, :], 2), (d, 2), (w, 1)]
 
     def kernel(Zc, dd, ww):
-        X = _midpoint_soa(_soa_rays(Zc), _soa_rays(dd), _soa_weights(ww, dd.shape[-2]))
+        X = _midpoint_soa(_soa_rays(Zc), _soa_dirs(dd)[1], _soa_weights(ww, dd.shape[-2]))
         return (np.stack(np.broadcast_arrays(*X), -1),)
 
     return _blocks(batch, arrays, kernel)[0] + c
@@ -600,13 +615,14 @@ def triangulate_directions(Z, d, sigma=1.0, iterations=3):
     DegenerateGeometryError
         Parallel rays, or rays that do not meet in front of their cameras.
     """
-    Z, d, sig, batch = _rays(Z, d, sigma)
+    Z, d, sig, batch = _rays(Z, d, sigma, normalize=False)
     iterations = check_integer(iterations, "iterations", minimum=0)
     c = _shift(Z)
 
     def kernel(Zc, dd, ss):
         sig2 = _soa_weights(ss, dd.shape[-2]) ** 2
-        X = _reweighted_soa(_soa_rays(Zc), _soa_rays(dd), sig2, iterations)
+        dd, D = _soa_dirs(dd)
+        X = _reweighted_soa(_soa_rays(Zc), D, sig2, iterations)
         X = np.stack(np.broadcast_arrays(*X), -1)                  # (n, 3)
         D = X[..., None, :] - Zc
         s = np.sqrt(np.sum(D * D, axis=-1))
@@ -662,7 +678,8 @@ def _converged(step, prev, tol, conv):
 def _ml_kernel(Zc, d, sig, X0, tol, maxiter):
     """Gauss-Newton iteration of the ML triangulation for one block of points."""
     n = _batch_size((Zc, 2), (d, 2), (sig, 1), *([] if X0 is None else [(X0, 1)]))
-    Z, D, sig2 = _soa_rays(Zc), _soa_rays(d), _soa_weights(sig, d.shape[-2]) ** 2
+    d, D = _soa_dirs(d)
+    Z, sig2 = _soa_rays(Zc), _soa_weights(sig, d.shape[-2]) ** 2
     w = 1.0 / sig2
     X = _reweighted_soa(Z, D, sig2, 1) if X0 is None else _soa_points(X0, n)
     X = [np.broadcast_to(Xi, (n,)).copy() for Xi in X]
@@ -685,7 +702,10 @@ def _ml_kernel(Zc, d, sig, X0, tol, maxiter):
     a = [u[i] - cos * D[i] for i in range(3)]                      # J J^T u, |a| = sin(theta)
     omega = np.sum(w * (a[0] ** 2 + a[1] ** 2 + a[2] ** 2), axis=0)
     a = np.stack([np.broadcast_to(ai, cos.shape).T for ai in a], -1)
-    return (np.stack(X, -1), cov, np.broadcast_to(omega, (n,)), np.ascontiguousarray(cos.T), a,
+    # residuals in the tangent basis of each observed ray: r_k = J_k^T u_k = J_k^T a_k
+    J = _tangent_basis(np.broadcast_to(d, a.shape))
+    r = np.stack([_dot3(J[..., 0], a), _dot3(J[..., 1], a)], -1)
+    return (np.stack(X, -1), cov, np.broadcast_to(omega, (n,)), np.ascontiguousarray(cos.T), r,
             it, 0.0 if done else 1.0)
 
 
@@ -703,11 +723,8 @@ def _ml_solve(Z, d, sig, batch, x0, tol, maxiter):
     def kernel(Zc, dd, ss, X0=None):
         return _ml_kernel(Zc, dd, ss, X0, tol, maxiter)
 
-    X, cov, omega, cos, a, it, failed = _blocks(batch, arrays, kernel)
+    X, cov, omega, cos, r, it, failed = _blocks(batch, arrays, kernel)
     R = 2 * Z.shape[-2] - 3
-    # residuals in the tangent basis of each observed ray: r_k = J_k^T u_k = J_k^T a_k
-    J = _tangent_basis(np.broadcast_to(d, a.shape))
-    r = np.stack([_dot3(J[..., 0], a), _dot3(J[..., 1], a)], -1)
     res = ghm.GHMResult(x=X + c, cov_x=cov, sigma0_sq=omega / R, redundancy=R, y=r, v=r,
                         omega=omega, iterations=int(it), converged=not failed)
     return res, cos, failed
@@ -759,7 +776,7 @@ def triangulate_ml(Z, d, sigma=1.0, x0=None, tol=1e-10, maxiter=20):
     ConvergenceError
         No convergence within ``maxiter`` steps; ``.result`` holds the last iterate.
     """
-    Z, d, sig, batch = _rays(Z, d, sigma)
+    Z, d, sig, batch = _rays(Z, d, sigma, normalize=False)
     res, cos, failed = _ml_solve(Z, d, sig, batch, x0, tol, maxiter)
     if failed:
         raise ConvergenceError(f"ML triangulation did not converge in {maxiter} iterations "
@@ -773,7 +790,8 @@ def _reweighted_aos(Zc, d, sig):
     batch = np.broadcast_shapes(Zc.shape[:-2], d.shape[:-2], sig.shape[:-1])
 
     def kernel(Zb, db, sb):
-        X = _reweighted_soa(_soa_rays(Zb), _soa_rays(db), _soa_weights(sb, db.shape[-2]) ** 2, 1)
+        X = _reweighted_soa(_soa_rays(Zb), _soa_dirs(db)[1], _soa_weights(sb, db.shape[-2]) ** 2,
+                            1)
         return (np.stack(np.broadcast_arrays(*X), -1),)
 
     return _blocks(batch, [(Zc, 2), (d, 2), (sig, 1)], kernel)[0]
@@ -969,7 +987,6 @@ def triangulate_dlt(P, x):
     x = check_matrices(x, (K, 3), "x")
     if x.shape[-2] != K:
         raise ShapeError(f"x must have shape (..., {K}, 3) to match P {P.shape}, got {x.shape}")
-    x = unit(x, "x")
     batch = check_batch(P=(P, 3), x=(x, 2))
     H, h = P[..., :3], P[..., 3]
     detH = np.linalg.det(H)
@@ -982,10 +999,10 @@ def triangulate_dlt(P, x):
     spread = np.sqrt(np.mean(np.sum((Zk - c[..., None, :]) ** 2, axis=-1), axis=-1))
     if np.any(spread <= 1e-12 * (np.abs(c).max(axis=-1) + np.abs(Zk).max(axis=(-2, -1)))):
         raise DegenerateGeometryError("the projection centres coincide: no base line")
-    d = _unit(np.einsum("...kij,...kj->...ki", Hinv, x))           # (10.3), oriented
     Zn = (Zk - c[..., None, :]) / spread[..., None, None]           # normalized centres
 
-    def kernel(Zb, db):
+    def kernel(Zb, xb, Hb):
+        db = _unit_safe(np.einsum("...kij,...kj->...ki", Hb, xb), "x")   # (10.3), oriented
         # structure of arrays: q_k = [I | -Z_k]^T d_k, M = sum_k (P_k^T P_k - q_k q_k^T)
         n = _batch_size((Zb, 2), (db, 2))
         Zs = np.moveaxis(np.broadcast_to(Zb, (n, K, 3)), 0, -1)     # (K, 3, n)
@@ -1008,7 +1025,7 @@ def triangulate_dlt(P, x):
         front = sum(q[i] * v[i] for i in range(4))                  # d_k . (X - Z_k h_4)
         return np.stack(v, -1), ratio, front.T
 
-    v, ratio, front = _blocks(batch, [(Zn, 2), (d, 2)], kernel)
+    v, ratio, front = _blocks(batch, [(Zn, 2), (x, 2), (Hinv, 3)], kernel)
     if np.any(ratio < 1e-13):
         raise DegenerateGeometryError(
             "the DLT system has a multiple null space: the rays are (nearly) parallel "
