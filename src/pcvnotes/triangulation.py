@@ -1158,7 +1158,7 @@ def simulate_directions(X, Z, sigma, rng, size=()):
 
     Returns
     -------
-    ndarray (*size, ..., K, 3)
+    ndarray ``(*size, ..., K, 3)``
     """
     check_rng(rng)
     u, _ = directions_to(X, Z)
@@ -1445,7 +1445,7 @@ def simulate_matching(K, sigma_x0, sigma_p, rng, size=()):
 
     Returns
     -------
-    ndarray (*size, K, 2)
+    ndarray ``(*size, K, 2)``
     """
     check_rng(rng)
     K = check_integer(K, "K", minimum=2)
@@ -1483,7 +1483,7 @@ def simulate_correlated_directions(X, Z, cov_dd, rng, size=(), normal=None):
 
     Returns
     -------
-    ndarray (*size, ..., K, 3)
+    ndarray ``(*size, ..., K, 3)``
     """
     check_rng(rng)
     u, _ = directions_to(X, Z)
