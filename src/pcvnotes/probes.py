@@ -913,7 +913,8 @@ def point_error_covariance(cov_pose, points):
     p = check_vectors(points, 3, "points")
     check_batch(cov_pose=(cov, 2), points=(p, 1))
     A = _jacobians(p)
-    return A @ cov @ np.swapaxes(A, -1, -2)
+    out = A @ cov @ np.swapaxes(A, -1, -2)
+    return 0.5 * (out + np.swapaxes(out, -1, -2))
 
 
 def expected_norm(cov):
@@ -1041,13 +1042,20 @@ def predict_pose_error(markers, sigma_probe, sigma_tracker, R=None, T=None,
             raise ShapeError(f"target must have shape (3,), got {tgt.shape}")
     y = x @ R.T + T
     if method == "covariance":
-        cov = pose_covariance(x, cov_x, cov_y, R=R, weights=w)
-        ce = point_error_covariance(cov, x @ R.T)
+        # errors at points are computed from the covariance referred to the centroid: referred
+        # to a far origin they would be differences of large numbers
+        c = x.mean(axis=0)
+        cov_c = pose_covariance(x - c, cov_x, cov_y, R=R, weights=w)
+        ce = point_error_covariance(cov_c, (x - c) @ R.T)
         mean_error = float(expected_norm(ce).mean())
         rms = float(np.sqrt(np.trace(ce, axis1=-2, axis2=-1).mean()))
         trms = None
         if tgt is not None:
-            trms = float(np.sqrt(np.trace(point_error_covariance(cov, R @ tgt))))
+            trms = float(np.sqrt(np.trace(point_error_covariance(cov_c, R @ (tgt - c)))))
+        G = np.eye(6)
+        G[3:, :3] = skew(R @ c)
+        cov = G @ cov_c @ G.T
+        cov = 0.5 * (cov + cov.T)
         n = 0
     else:
         check_rng(rng)
