@@ -100,7 +100,7 @@ REPEATED_RTOL = 1e-9
 #: of magnitude smaller than the scale of the probe", confirmed in the chapter's adequacy section)
 VALIDITY_LIMIT = 0.1
 #: point sets per chunk of the batched solvers (keeps the working set in the CPU caches)
-_CHUNK = 4096
+_CHUNK = 1024
 
 
 # ----------------------------------------------------------------------------------------------
