@@ -415,8 +415,11 @@ def test_mean_marker_error_and_pose_error_vector():
                                atol=1e-12)
     e = np.linalg.norm(y - np.einsum("nij,kj->nki", Re, SIX) - Te[:, None], axis=-1).mean(-1)
     np.testing.assert_allclose(mean_marker_error(SIX, y, Re, Te), e, rtol=1e-12)
-    with pytest.raises(NotARotationError):
-        mean_marker_error(SIX, y, 2 * Re, Te)
+    # any linear map: the residual of 2 R_err
+    e2 = np.linalg.norm(y - np.einsum("nij,kj->nki", 2 * Re, SIX) - Te[:, None], axis=-1).mean(-1)
+    np.testing.assert_allclose(mean_marker_error(SIX, y, 2 * Re, Te), e2, rtol=1e-12)
+    with pytest.raises(ShapeError):
+        mean_marker_error(SIX, y, Re[:, :2], Te)
 
 
 # ---------------------------------------------------------------- covariance

@@ -99,6 +99,7 @@ REPEATED_RTOL = 1e-9
 #: the first-order model is trusted up to ``sigma / size = VALIDITY_LIMIT`` (the paper's "an order
 #: of magnitude smaller than the scale of the probe", confirmed in the chapter's adequacy section)
 VALIDITY_LIMIT = 0.1
+_VEE_PAIRS = (np.array([2, 0, 1]), np.array([1, 2, 0]))
 #: point sets per chunk of the batched solvers (keeps the working set in the CPU caches)
 _CHUNK = 1024
 
@@ -649,20 +650,20 @@ def rotation_perturbation(H, dH):
     H, dH = _check_perturbation(H, dH)
     U, s, V, dvec = _svd_parts(H)
     P = np.swapaxes(U, -1, -2) @ dH @ V
-    Pt = np.swapaxes(P, -1, -2)
-    g_n = s[..., :, None]
-    g_m = s[..., None, :]
-    dd = dvec[..., :, None] * dvec[..., None, :]
-    den = np.where(dd > 0, g_n + g_m, g_m - g_n)
-    num = np.where(dd > 0, Pt - P, P + Pt)
-    off = ~np.eye(3, dtype=bool)
-    if np.any(off & (np.abs(den) <= COLLINEAR_RTOL * s[..., :1, None])):
+    # the entries (n, m) = (2, 1), (0, 2), (1, 0) of the antisymmetric W are vee(W)
+    n_, m_ = _VEE_PAIRS
+    Pnm, Pmn = P[..., n_, m_], P[..., m_, n_]
+    g_n, g_m = s[..., n_], s[..., m_]
+    same = dvec[..., n_] * dvec[..., m_] > 0
+    den = np.where(same, g_n + g_m, g_m - g_n)
+    num = np.where(same, Pmn - Pnm, Pnm + Pmn)
+    if np.any(np.abs(den) <= COLLINEAR_RTOL * s[..., :1]):
         raise DegenerateGeometryError(
             "the rotation of the SVD solution is not differentiable here (two singular values of H "
             "vanish, or coincide under a det correction): collinear or degenerate markers")
-    W = np.where(off, num / np.where(off, den, 1.0), 0.0)
-    Omega = V @ W @ np.swapaxes(V, -1, -2)
-    return vee(0.5 * (Omega - np.swapaxes(Omega, -1, -2)))
+    w = num / den
+    # S(omega) = V S(w) V^T, i.e. omega = det(V) V w
+    return np.linalg.det(V)[..., None] * (V @ w[..., None])[..., 0]
 
 
 def first_order_pose(x, y, dx, dy, form="stable"):
@@ -704,19 +705,20 @@ def first_order_pose(x, y, dx, dy, form="stable"):
                          f"{dy.shape}")
     check_batch(dx=(dx, 2), dy=(dy, 2))
     R, T = absolute_orientation(x, y)
+    K = x.shape[0]
     x_bar, y_bar = x.mean(axis=0), y.mean(axis=0)
     xc, yc = x - x_bar, y - y_bar
     H = xc.T @ yc
-    dxc = dx - dx.mean(axis=-2, keepdims=True)  # (3)
-    dyc = dy - dy.mean(axis=-2, keepdims=True)
-    dH = np.swapaxes(dxc, -1, -2) @ yc + xc.T @ dyc  # (28)
+    # (28), with (3): centring the errors changes nothing, since sum x~ = sum y~ = 0
+    dH = np.swapaxes(yc.T @ dx, -1, -2) + xc.T @ dy
     if form == "paper":
         A, B = svd_perturbation(H, dH)
         dR = so3_exp(vee(A)) @ R @ so3_exp(-vee(B)) @ R.T  # (12)
     else:
         dR = so3_exp(rotation_perturbation(H, dH))
-    x_cn = x_bar + dx.mean(axis=-2)  # (14)
-    y_cn = y_bar + dy.mean(axis=-2)
+    o = np.full(K, 1.0 / K)
+    x_cn = x_bar + o @ dx  # (14)
+    y_cn = y_bar + o @ dy
     dRR = dR @ R
     dT = y_cn - (dRR @ x_cn[..., None])[..., 0] - y_bar + R @ x_bar  # (15)
     return dRR, T + dT
@@ -731,18 +733,20 @@ def mean_marker_error(x, y, R_err, T_err):
     x, y : array_like, shape (K, 3)
         True markers in the probe and tracker frames.
     R_err, T_err : array_like, shape (..., 3, 3) and (..., 3)
-        Estimated poses (batch axes broadcast).
+        Estimated poses (batch axes broadcast). ``R_err`` is not required to be a rotation: ``E``
+        is the mean residual of the map ``x -> R_err x + T_err`` (checking orthogonality would
+        cost more than the residual itself).
 
     Returns
     -------
     ndarray (...)
     """
     x, y, _ = _check_pairs(x, y)
-    R_err = check_rotation(R_err, "R_err")
+    R_err = check_matrices(R_err, (3, 3), "R_err")  # E is the residual of any linear map
     T_err = check_vectors(T_err, 3, "T_err")
     check_batch(R_err=(R_err, 2), T_err=(T_err, 1))
-    e = y - np.einsum("...ij,...kj->...ki", R_err, x) - T_err[..., None, :]
-    return np.linalg.norm(e, axis=-1).mean(axis=-1)
+    e = y - x @ np.swapaxes(R_err, -1, -2) - T_err[..., None, :]
+    return np.sqrt(np.einsum("...ki,...ki->...k", e, e)) @ np.full(x.shape[0], 1.0 / x.shape[0])
 
 
 def pose_error_vector(R, T, R_err, T_err):
@@ -918,14 +922,15 @@ def point_error_covariance(cov_pose, points):
 
 
 def expected_norm(cov):
-    """``E||e||`` for ``e ~ N(0, cov)`` in 3D, by a deterministic 1D quadrature.
+    """``E||e||`` for ``e ~ N(0, cov)`` in 3D, in closed form (book {eq}`probe-eq-norm`).
 
-    With ``Q = ||e||^2 = sum_i lambda_i z_i^2`` (``lambda_i`` the eigenvalues of ``cov``) and
-    ``sqrt(q) = 1/(2 sqrt(pi)) int_0^inf (1 - exp(-t q)) t^(-3/2) dt``,
-    ``E||e|| = 1/(2 sqrt(pi)) int_0^inf (1 - prod_i (1 + 2 t lambda_i)^(-1/2)) t^(-3/2) dt``.
-    After ``t = exp(u) / lambda_max`` the integrand is analytic and decays like
-    ``exp(-|u|/2)``; the trapezoid rule on ``u in [-75, 75]`` with step 0.5 is accurate to
-    about 1e-15 relative, also for singular covariances.
+    With ``e = L z``, ``z`` standard normal, ``||e|| = ||z|| sqrt(n^T cov n)`` for the direction
+    ``n = z / ||z||``, which is uniform on the sphere and independent of ``||z||``; so
+    ``E||e|| = E||z|| * mean_n sqrt(n^T cov n) = 2 sqrt(2/pi) R_G(l_1, l_2, l_3)`` with
+    ``E||z|| = 2 sqrt(2/pi)`` (the mean of a chi distribution with 3 degrees of freedom), the
+    eigenvalues ``l_i`` of ``cov`` and Carlson's symmetric elliptic integral ``R_G``, the mean of
+    ``sqrt(sum l_i n_i^2)`` over the sphere (:func:`scipy.special.elliprg`). Accurate to rounding,
+    also for singular covariances.
 
     Parameters
     ----------
@@ -936,14 +941,11 @@ def expected_norm(cov):
     -------
     ndarray (...)
     """
+    from scipy.special import elliprg
+
     cov = check_covariance(cov, 3, "cov", semidefinite=True)
     lam = np.clip(np.linalg.eigvalsh(cov), 0.0, None)
-    lmax = lam[..., -1]
-    scale = np.where(lmax > 0, lmax, 1.0)
-    u = np.arange(-75.0, 75.0 + 0.25, 0.5)
-    logg = np.log1p(2 * np.exp(u) * (lam / scale[..., None])[..., :, None])  # (..., 3, n)
-    f = -np.expm1(-0.5 * logg.sum(axis=-2)) * np.exp(-u / 2)  # no cancellation as u -> -inf
-    return np.sqrt(lmax) / (2 * np.sqrt(np.pi)) * 0.5 * f.sum(axis=-1)
+    return 2 * np.sqrt(2 / np.pi) * elliprg(lam[..., 0], lam[..., 1], lam[..., 2])
 
 
 # ----------------------------------------------------------------------------------------------

@@ -286,7 +286,7 @@ CONTRACTS = {
     "mean_marker_error": Contract(
         lambda: {"x": SIX, "y": SIX @ R0.T + T0, "R_err": np.stack([R0] * 2),
                  "T_err": np.stack([T0, T0 + 0.1])},
-        {"x": "points", "y": "points", "R_err": "rotation", "T_err": "array"},
+        {"x": "points", "y": "points", "R_err": "array", "T_err": "array"},
         batch=[("R_err", "T_err")],
         invariance=_mean_error_invariance),
     "pose_error_vector": Contract(
