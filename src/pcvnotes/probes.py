@@ -929,7 +929,7 @@ def expected_norm(cov):
     ``E||e|| = E||z|| * mean_n sqrt(n^T cov n) = 2 sqrt(2/pi) R_G(l_1, l_2, l_3)`` with
     ``E||z|| = 2 sqrt(2/pi)`` (the mean of a chi distribution with 3 degrees of freedom), the
     eigenvalues ``l_i`` of ``cov`` and Carlson's symmetric elliptic integral ``R_G``, the mean of
-    ``sqrt(sum l_i n_i^2)`` over the sphere (:func:`scipy.special.elliprg`). Accurate to rounding,
+    ``sqrt(sum l_i n_i^2)`` over the sphere (``scipy.special.elliprg``). Accurate to rounding,
     also for singular covariances.
 
     Parameters
@@ -1360,8 +1360,8 @@ def main(argv=None) -> int:
     if ratio > VALIDITY_LIMIT:
         print(f"warning: sigma = {np.hypot(sp, st):.3g} mm is {ratio:.3g} times the probe size "
               f"(RMS distance of the markers from their centroid), above the validity limit "
-              f"{VALIDITY_LIMIT:g} of the first-order model: its rows are not reliable; trust "
-              "the Monte Carlo rows", file=sys.stderr)
+              f"{VALIDITY_LIMIT:g} of the first-order model: the first-order and closed-form rows "
+              "are not reliable, the Monte Carlo rows are", file=sys.stderr)
     header = ["method", "E (16) mm", "RMS mm", "rot std x deg", "y deg", "z deg",
               "trans std x mm", "y mm", "z mm"] + (["tip RMS mm"] if tip is not None else [])
     rows = []
