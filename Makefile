@@ -107,8 +107,11 @@ lint: $(STAMP)
 	done
 	$(BIN)/ruff check --config "lint.extend-ignore = ['E402', 'E501', 'B018']" $(LINT_BUILD)/*.py
 
+# BENCH_TIMER=time.process_time measures CPU time, steadier on a shared machine
+BENCH_TIMER ?= time.perf_counter
 bench: $(STAMP)
-	$(BIN)/pytest benchmarks tests --benchmark-enable --benchmark-only -p no:cacheprovider
+	$(BIN)/pytest benchmarks tests --benchmark-enable --benchmark-only -p no:cacheprovider \
+	  --benchmark-timer $(BENCH_TIMER)
 
 # writes book/generated/mutants.json, the table of the appendix "How strong are the proofs"
 mutants: $(STAMP)
