@@ -484,28 +484,57 @@ def _check_motion_fast(M, name="M", atol=1e-8):
     return M
 
 
+_FAST_CHUNK = 4096
+
+
+def _cholesky_soa_ok(K):
+    """True where the matrices of K (n, n, k) -- batch axis last, lower triangle used -- have a
+    Cholesky factorization (all pivots positive, NaN fails). K is overwritten.
+
+    The batch axis last makes every step one contiguous vector operation over the batch, which
+    for small n is several times faster than ``np.linalg.cholesky``'s call per matrix. A
+    diagonal jitter ``1e-12 diag(K)`` is added first: a factorization then exists iff the
+    correlation matrix plus ``1e-12 I`` is positive definite (congruence by the diagonal), which
+    bounds the smallest eigenvalue below by ``-1e-12`` times the largest variance, well inside
+    the exact semidefinite check's tolerance.
+    """
+    n = K.shape[0]
+    diag = K.reshape((n * n,) + K.shape[2:])[::n + 1]  # a view of the diagonals
+    if np.any(diag < 0):
+        return np.zeros(K.shape[2:], dtype=bool)
+    dmax = np.max(diag, axis=0)
+    # a zero variance gets the jitter of the largest one, so that the bound stays relative
+    diag += 1e-12 * np.where(diag > 0, diag, np.where(dmax > 0, dmax, 1.0))
+    ok = np.ones(K.shape[2:], dtype=bool)
+    for j in range(n):
+        if j:
+            K[j:, j] -= np.einsum("iak,ak->ik", K[j:, :j], K[j, :j])
+        pivot = K[j, j]
+        ok &= pivot > 0
+        K[j:, j] /= np.sqrt(np.where(pivot > 0, pivot, 1.0))  # a failed pivot need not be exact
+    return ok
+
+
+def _semidefinite_fast_pass(A, rtol):
+    """True if every matrix of A (k, n, n) certainly passes the exact semidefinite check."""
+    scale = np.max(np.abs(A), axis=(-2, -1))
+    asym = np.max(np.abs(A - np.swapaxes(A, -1, -2)), axis=(-2, -1))
+    if np.any(asym > rtol * np.maximum(scale, np.finfo(float).tiny)):
+        return False
+    return bool(np.all(_cholesky_soa_ok(np.moveaxis(A, 0, -1).copy())))  # a copy: overwritten
+
+
 def _check_semidefinite_fast(cov, dim, name, rtol=1e-9):
     """:func:`pcvnotes.validation.check_covariance` with ``semidefinite=True``, batched fast.
 
-    A Cholesky factorization of the correlation matrix plus ``1e-12 I`` proves the smallest
-    eigenvalue of ``cov`` above ``-1e-12`` times the largest, which passes the exact check; only
-    a batch where it fails goes through the exact eigenvalue check (which then raises, or
-    accepts a matrix that is semidefinite within its tolerance).
+    Where the Cholesky test of :func:`_cholesky_soa_ok` fails, the exact eigenvalue check runs
+    (which then raises, or accepts a matrix that is semidefinite within its tolerance), so
+    exactly what the exact check accepts is accepted. The batch is processed in chunks that stay
+    in the cache.
     """
     arr = check_matrices(cov, (dim, dim), name)
-    scale = np.max(np.abs(arr), axis=(-2, -1), keepdims=True)
-    asym = np.abs(arr - np.swapaxes(arr, -1, -2))
-    if np.any(asym > rtol * np.maximum(scale, np.finfo(float).tiny)):
-        return check_covariance(arr, dim, name, semidefinite=True, rtol=rtol)
-    d = np.diagonal(arr, axis1=-2, axis2=-1)
-    if np.any(d < 0):
-        return check_covariance(arr, dim, name, semidefinite=True, rtol=rtol)
-    # a zero variance is scaled like the largest one, so the bound stays relative to cov
-    dmax = np.max(d, axis=-1, keepdims=True)
-    s = 1.0 / np.sqrt(np.where(d > 0, d, np.where(dmax > 0, dmax, 1.0)))
-    corr = arr * s[..., :, None] * s[..., None, :] + 1e-12 * np.eye(dim)
-    try:
-        np.linalg.cholesky(corr)
-    except np.linalg.LinAlgError:
-        return check_covariance(arr, dim, name, semidefinite=True, rtol=rtol)
+    flat = arr.reshape((-1, dim, dim))
+    for start in range(0, flat.shape[0], _FAST_CHUNK):
+        if not _semidefinite_fast_pass(flat[start:start + _FAST_CHUNK], rtol):
+            return check_covariance(arr, dim, name, semidefinite=True, rtol=rtol)
     return arr

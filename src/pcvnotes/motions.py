@@ -42,7 +42,8 @@ from .lie import (
     _check_motion_fast,
     _check_rotation_fast,
     _check_semidefinite_fast,
-    _motion_inverse,
+    _cholesky_soa_ok,
+    _cross,
     _motion_matrix,
     _se3_adjoint,
     _se3_exp,
@@ -56,6 +57,7 @@ from .stats import sample_gaussian
 from .validation import (
     check_batch,
     check_covariance,
+    check_finite,
     check_integer,
     check_matrices,
     check_option,
@@ -151,22 +153,28 @@ def _diag2(R):
     return out
 
 
-def _sym(C):
-    return 0.5 * (C + _t(C))
+def _sym(C, out=None):
+    out = np.add(C, _t(C), out=out)
+    out *= 0.5
+    return out
 
 
-def _sandwich(J, cov):
-    return _sym(J @ cov @ _t(J))
+def _sandwich(J, cov, out=None):
+    return _sym(J @ cov @ _t(J), out)
 
 
-def _propagate(J1, J2, C11, C22, C12):
-    """``J1 C11 J1^T + J2 C22 J2^T + J1 C12 J2^T + (J1 C12 J2^T)^T``; ``J2 = None`` is I."""
-    out = J1 @ C11 @ _t(J1)
-    out = out + (C22 if J2 is None else J2 @ C22 @ _t(J2))
+def _propagate(J1, J2, C11, C22, C12, out=None):
+    """``J1 C11 J1^T + J2 C22 J2^T + J1 C12 J2^T + (J1 C12 J2^T)^T``; ``J2 = None`` is I.
+
+    The cross term enters as ``2 J1 C12 J2^T`` before the symmetrization, which adds its
+    transpose: the same sum, one transposed pass fewer.
+    """
+    acc = J1 @ C11 @ _t(J1)
+    acc = acc + (C22 if J2 is None else J2 @ C22 @ _t(J2))
     if C12 is not None:
         X = J1 @ C12 if J2 is None else J1 @ C12 @ _t(J2)
-        out = out + X + _t(X)
-    return _sym(out)
+        acc += 2.0 * X
+    return _sym(acc, out)
 
 
 def _flatten(batch, *items):
@@ -181,18 +189,22 @@ def _flatten(batch, *items):
     return out
 
 
-def _chunked(kernel, n, arrays):
-    """``kernel(*arrays)`` on consecutive slices of the leading axis (length n), concatenated."""
-    if n <= _CHUNK:
-        return kernel(*arrays)
-    results = None
+def _chunked(kernel, n, arrays, cores):
+    """``kernel(*arrays, out)`` on consecutive slices of the leading axis (length n); the kernel
+    writes its results into ``out``, slices of arrays ``(n,) + core`` for each core shape."""
+    results = tuple(np.empty((n,) + core) for core in cores)
     for start in range(0, n, _CHUNK):
-        part = kernel(*(None if a is None else a[start:start + _CHUNK] for a in arrays))
-        if results is None:
-            results = tuple(np.empty((n,) + p.shape[1:]) for p in part)
-        for r, p in zip(results, part):
-            r[start:start + len(p)] = p
+        sl = slice(start, start + _CHUNK)
+        kernel(*(None if a is None else a[sl] for a in arrays), tuple(r[sl] for r in results))
     return results
+
+
+def _motion_into(R, T, out):
+    out[..., :3, :3] = R
+    out[..., :3, 3] = T
+    out[..., 3, :3] = 0.0
+    out[..., 3, 3] = 1.0
+    return out
 
 
 def _gtsam():
@@ -395,8 +407,11 @@ def _ad(R, Z):
 
 def _ad_inv(Rt, Z):
     """``Ad(M)^-1 = [[R^T, 0], [-R^T S(Z), R^T]]`` (5.74) from ``R^T`` and ``Z``."""
-    out = _diag2(Rt)
-    out[..., 3:, :3] = -Rt @ _skew(Z)
+    out = np.empty(Rt.shape[:-2] + (6, 6))
+    out[..., :3, :3] = Rt
+    out[..., 3:, 3:] = Rt
+    out[..., :3, 3:] = 0.0
+    out[..., 3:, :3] = _cross(np.broadcast_to(Z[..., None, :], Rt.shape), Rt)  # rows Z x r_i
     return out
 
 
@@ -493,12 +508,27 @@ def rotation_relative_jacobians(R1, R2):
 
 
 def _check_joint(C11, C22, C12, name="joint covariance"):
-    """The joint covariance ``[[C11, C12], [C12^T, C22]]`` must be positive semidefinite."""
+    """The joint covariance ``[[C11, C12], [C12^T, C22]]`` (k, 2d, 2d) must be positive
+    semidefinite; C11 and C22 are known to be (validated), C12 need not be finite.
+
+    The fast test factors the lower triangle only, batch axis last (see
+    :func:`pcvnotes.lie._cholesky_soa_ok`); where it fails, the exact check of the full matrix
+    decides (and names a NaN in the cross covariance).
+    """
     d = C11.shape[-1]
-    joint = np.empty(C11.shape[:-2] + (2 * d, 2 * d))
-    joint[..., :d, :d], joint[..., d:, d:] = C11, C22
-    joint[..., :d, d:], joint[..., d:, :d] = C12, _t(C12)
-    _check_semidefinite_fast(joint, 2 * d, name)
+    for s in range(0, C11.shape[0], _CHUNK):
+        c11, c22, c12 = C11[s:s + _CHUNK], C22[s:s + _CHUNK], C12[s:s + _CHUNK]
+        K = np.empty((2 * d, 2 * d, len(c11)))
+        K[:d, :d], K[d:, d:] = np.moveaxis(c11, 0, -1), np.moveaxis(c22, 0, -1)
+        K[d:, :d] = np.moveaxis(c12, 0, -1).swapaxes(0, 1)     # lower block: C21 = C12^T
+        if not np.all(_cholesky_soa_ok(K)):
+            break
+    else:
+        return
+    check_finite(C12, "cross_cov")
+    joint = np.concatenate([np.concatenate([C11, C12], -1),
+                            np.concatenate([_t(C12), C22], -1)], -2)
+    check_covariance(joint, 2 * d, name, semidefinite=True)
 
 
 def propagate_pair(J1, J2, cov1, cov2, cross_cov=None, check=True):
@@ -725,7 +755,9 @@ class UncertainMotion:
             return self
         shape = np.broadcast_shapes(self.M.shape[:-2], self.cov.shape[:-2])
         Z, cov = _flatten(shape, (self.Z, 1), (self.cov, 2))
-        (out,) = _chunked(lambda z, c: (_convert(c, z, rep),), Z.shape[0], (Z, cov))
+        J = _jsz if rep == "s" else _jzs
+        (out,) = _chunked(lambda z, c, o: _sandwich(J(z), c, o[0]), Z.shape[0], (Z, cov),
+                          ((6, 6),))
         return UncertainMotion._trusted(self.M, out.reshape(shape + (6, 6)), rep)
 
     def inverse(self):
@@ -734,11 +766,13 @@ class UncertainMotion:
         shape = np.broadcast_shapes(self.M.shape[:-2], self.cov.shape[:-2])
         M, cov = _flatten(shape, (self.M, 2), (self.cov, 2))
 
-        def kernel(M, C):
-            return (_motion_inverse(M),
-                    _sandwich(_inverse_jacobian(M[..., :3, :3], M[..., :3, 3], rep), C))
+        def kernel(M, C, out):
+            R, Z = M[:, :3, :3], M[:, :3, 3]
+            Rt = _t(R)
+            _motion_into(Rt, -_mv(Rt, Z), out[0])
+            _sandwich(_inverse_jacobian(R, Z, rep), C, out[1])
 
-        Mi, Ci = _chunked(kernel, M.shape[0], (M, cov))
+        Mi, Ci = _chunked(kernel, M.shape[0], (M, cov), ((4, 4), (6, 6)))
         return UncertainMotion._trusted(Mi.reshape(shape + (4, 4)), Ci.reshape(shape + (6, 6)),
                                         rep)
 
@@ -801,13 +835,21 @@ class UncertainMotion:
         return gtsam.Pose3(self.M), _sandwich(A_inv, s.cov)
 
 
-def _as_pair(m1, m2, cross_cov, rep, names=("m1", "m2")):
-    """Both motions in ``rep``, the cross covariance converted alike; batch shape."""
+def _as_pair(m1, m2, cross_cov, rep, names=("m1", "m2"), check=True):
+    """Both motions in ``rep``, the cross covariance converted alike; batch shape.
+
+    With ``check`` a NaN in the cross covariance is left to the joint check (whose fast test
+    fails on it and whose exact test names it), saving a pass over the batch.
+    """
     for m, name in zip((m1, m2), names):
         if not isinstance(m, UncertainMotion):
             raise ArgumentTypeError(f"{name} must be an UncertainMotion, got {type(m).__name__}")
     if cross_cov is not None:
-        cross_cov = check_matrices(cross_cov, (6, 6), "cross_cov")
+        if check and isinstance(cross_cov, np.ndarray) and cross_cov.dtype == float:
+            if cross_cov.ndim < 2 or cross_cov.shape[-2:] != (6, 6):
+                raise ShapeError(f"cross_cov must have shape (..., 6, 6), got {cross_cov.shape}")
+        else:
+            cross_cov = check_matrices(cross_cov, (6, 6), "cross_cov")
     shape = check_batch(**{f"{names[0]}.M": (m1.M, 2), f"{names[0]}.cov": (m1.cov, 2),
                            f"{names[1]}.M": (m2.M, 2), f"{names[1]}.cov": (m2.cov, 2),
                            "cross_cov": (np.empty((0, 0)) if cross_cov is None else cross_cov,
@@ -845,17 +887,19 @@ def concatenate(m2, m1, cross_cov=None, representation=None, check=True):
     if not isinstance(m2, UncertainMotion):
         raise ArgumentTypeError(f"m2 must be an UncertainMotion, got {type(m2).__name__}")
     rep = _rep(m2.representation if representation is None else representation)
-    m1, m2, C12, shape = _as_pair(m1, m2, cross_cov, rep, ("m1", "m2"))
+    m1, m2, C12, shape = _as_pair(m1, m2, cross_cov, rep, ("m1", "m2"), check)
     M1, M2, C11, C22, C12 = _flatten(shape, (m1.M, 2), (m2.M, 2), (m1.cov, 2), (m2.cov, 2),
                                      (C12, 2))
 
-    def kernel(M1, M2, C11, C22, C12):
-        if check and C12 is not None:
-            _check_joint(C11, C22, C12)
-        J1, J2 = _concatenation_jacobians(M2[:, :3, :3], M2[:, :3, 3], M1[:, :3, 3], rep)
-        return M2 @ M1, _propagate(J1, J2, C11, C22, C12)
+    if check and C12 is not None:
+        _check_joint(C11, C22, C12)
 
-    M, cov = _chunked(kernel, M1.shape[0], (M1, M2, C11, C22, C12))
+    def kernel(M1, M2, C11, C22, C12, out):
+        J1, J2 = _concatenation_jacobians(M2[:, :3, :3], M2[:, :3, 3], M1[:, :3, 3], rep)
+        np.matmul(M2, M1, out=out[0])
+        _propagate(J1, J2, C11, C22, C12, out[1])
+
+    M, cov = _chunked(kernel, M1.shape[0], (M1, M2, C11, C22, C12), ((4, 4), (6, 6)))
     return UncertainMotion._trusted(M.reshape(shape + (4, 4)), cov.reshape(shape + (6, 6)), rep)
 
 
@@ -868,24 +912,28 @@ def relative(m1, m2, cross_cov=None, representation=None, check=True):
     if not isinstance(m1, UncertainMotion):
         raise ArgumentTypeError(f"m1 must be an UncertainMotion, got {type(m1).__name__}")
     rep = _rep(m1.representation if representation is None else representation)
-    m1, m2, C12, shape = _as_pair(m1, m2, cross_cov, rep, ("m1", "m2"))
+    m1, m2, C12, shape = _as_pair(m1, m2, cross_cov, rep, ("m1", "m2"), check)
     M1, M2, C11, C22, C12 = _flatten(shape, (m1.M, 2), (m2.M, 2), (m1.cov, 2), (m2.cov, 2),
                                      (C12, 2))
 
-    def kernel(M1, M2, C11, C22, C12):
-        if check and C12 is not None:
-            _check_joint(C11, C22, C12)
-        R1t, Z1, Z2 = _t(M1[:, :3, :3]), M1[:, :3, 3], M2[:, :3, 3]
-        M = _motion_matrix(R1t @ M2[:, :3, :3], _mv(R1t, Z2 - Z1))
-        if rep == "s":  # Ad(M1)^-1 (ds2 - ds1), (5.263)
-            C = C11 + C22
-            if C12 is not None:
-                C = C - C12 - _t(C12)
-            return M, _sandwich(_ad_inv(R1t, Z1), C)
-        J1, J2 = _relative_jacobians(M1[:, :3, :3], Z1, Z2, rep)
-        return M, _propagate(J1, J2, C11, C22, C12)
+    if check and C12 is not None:
+        _check_joint(C11, C22, C12)
 
-    M, cov = _chunked(kernel, M1.shape[0], (M1, M2, C11, C22, C12))
+    def kernel(M1, M2, C11, C22, C12, out):
+        R1t, Z1, Z2 = _t(M1[:, :3, :3]), M1[:, :3, 3], M2[:, :3, 3]
+        _motion_into(R1t @ M2[:, :3, :3], _mv(R1t, Z2 - Z1), out[0])
+        if rep == "s":  # Ad(M1)^-1 (ds2 - ds1), (5.263); the cross term doubled, see _propagate
+            C = np.add(C11, C22, out=out[1])  # out[1] as scratch, overwritten below
+            if C12 is not None:
+                C -= C12
+                C -= C12
+            A = _ad_inv(R1t, Z1)
+            _sym(A @ C @ _t(A), out[1])
+        else:
+            J1, J2 = _relative_jacobians(M1[:, :3, :3], Z1, Z2, rep)
+            _propagate(J1, J2, C11, C22, C12, out[1])
+
+    M, cov = _chunked(kernel, M1.shape[0], (M1, M2, C11, C22, C12), ((4, 4), (6, 6)))
     return UncertainMotion._trusted(M.reshape(shape + (4, 4)), cov.reshape(shape + (6, 6)), rep)
 
 
@@ -922,7 +970,7 @@ def relative_rotations(q1, q2, cross_cov=None, check=True):
     R1t = _t(q1.R)
     cov = q1.cov + q2.cov
     if C is not None:
-        cov = cov - C - _t(C)
+        cov = cov - 2.0 * C  # symmetrized in the sandwich
     return UncertainRotation._trusted(R1t @ q2.R, _sandwich(R1t, cov))
 
 
