@@ -190,3 +190,34 @@ def test_procrustes_rotation_recovers_rotation_and_stays_proper():
     trial = lie.so3_exp(rng.normal(size=(2000, 3)))
     best = np.trace(R[0] @ Hm[0])
     assert np.all(np.einsum("nij,ji->n", trial, Hm[0]) <= best + 1e-12)
+
+
+def test_procrustes_planar_configurations_and_degenerate_ones():
+    """Coplanar points (H of rank 2) determine a proper rotation; collinear ones (rank 1) or
+    none do not, judged relative to the largest singular value (any unit)."""
+    from pcvnotes import DegenerateGeometryError
+
+    rng = np.random.default_rng(10)
+    R_true = lie.so3_exp(rng.normal(size=3))
+    x = rng.normal(size=(7, 3)) * [1.0, 1.0, 0.0]
+    x -= x.mean(0)
+    y = x @ R_true.T
+    H = x.T @ y
+    assert np.linalg.matrix_rank(H) == 2
+    for scale in (1e-6, 1.0, 1e6):
+        assert np.abs(lie.procrustes_rotation(scale * H) - R_true).max() < 1e-12
+    line = np.outer(np.arange(-3.0, 4.0), [1.0, 2.0, -1.0])
+    for scale in (1e-150, 1.0, 1e150):
+        with pytest.raises(DegenerateGeometryError, match="not determined"):
+            lie.procrustes_rotation(scale * line.T @ (line @ R_true.T))
+    with pytest.raises(DegenerateGeometryError):
+        lie.procrustes_rotation(np.zeros((3, 3)))
+    with pytest.raises(DegenerateGeometryError):   # orthogonal (not proper) needs rank 3
+        lie.procrustes_rotation(H, proper=False)
+
+
+def test_exp_matches_scipy_rotation_at_all_angles():
+    from scipy.spatial.transform import Rotation
+
+    r = rotvec_with_angle(np.random.default_rng(11), ANGLES + [4.0, 6.0, 2 * np.pi, 9.0])
+    assert np.abs(lie.so3_exp(r) - Rotation.from_rotvec(r).as_matrix()).max() < 1e-15 * 4

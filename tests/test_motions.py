@@ -11,9 +11,12 @@ from scipy.spatial.transform import Rotation
 from pcvnotes import lie, stats
 from pcvnotes import motions as mo
 from pcvnotes.errors import (
+    ConvergenceError,
     CovarianceError,
     DegenerateGeometryError,
     InsufficientDataError,
+    MissingDependencyError,
+    NonFiniteError,
     NotARotationError,
     ShapeError,
 )
@@ -495,3 +498,294 @@ def test_gtsam_conversion_round_trip_and_exact_left_twist():
     R = gtsam.Rot3.Expmap(rng.normal(size=3))
     ur = mo.UncertainRotation.from_gtsam(R, C[:3, :3])
     np.testing.assert_allclose(ur.to_gtsam()[1], C[:3, :3], rtol=1e-12, atol=1e-18)
+
+
+# ---- GTSAM conventions (issue 13): round trip, composition, samples, bad input
+
+
+def _gtsam_pose(gtsam, rng, angle=None):
+    r = rng.normal(size=3)
+    if angle is not None:
+        r = angle * r / np.linalg.norm(r)
+    return gtsam.Pose3(gtsam.Rot3.Expmap(r), 3 * rng.normal(size=3))
+
+
+def test_from_gtsam_zeta_is_the_rotated_body_twist():
+    """J_zeta_s(Z) Ad(T) = diag(R, R): GTSAM's (omega, v) is the zeta twist in the body frame,
+    exactly for the covariance (no gtsam needed: a 4x4 matrix is accepted)."""
+    rng = np.random.default_rng(40)
+    M = rand_motion(rng)
+    C = rand_cov(rng)
+    D = np.zeros((6, 6))
+    D[:3, :3] = D[3:, 3:] = M[:3, :3]
+    np.testing.assert_allclose(mo.UncertainMotion.from_gtsam(M, C, "zeta").cov, D @ C @ D.T,
+                               rtol=1e-12, atol=1e-15)
+    A = lie.se3_adjoint(M)
+    np.testing.assert_allclose(mo.UncertainMotion.from_gtsam(M, C, "s").cov, A @ C @ A.T,
+                               rtol=1e-12, atol=1e-15)
+    np.testing.assert_allclose(mo.J_zeta_s(M[:3, 3]) @ A, D, atol=1e-14)
+
+
+@settings(max_examples=25, deadline=None)
+@given(vec3, vec3t, st.integers(0, 2**31 - 1))
+def test_gtsam_round_trip_property(r, t, seed):
+    gtsam = pytest.importorskip("gtsam")
+    rng = np.random.default_rng(seed)
+    C = rand_cov(rng, scale=1e-2)
+    T = gtsam.Pose3(motion_from(r, t))
+    for rep in REPS:
+        pose, back = mo.UncertainMotion.from_gtsam(T, C, rep).to_gtsam()
+        np.testing.assert_allclose(back, C, rtol=1e-9, atol=1e-12 * np.abs(C).max())
+        np.testing.assert_allclose(pose.matrix(), T.matrix(), atol=1e-14)
+    q = mo.UncertainRotation.from_gtsam(T.rotation(), C[:3, :3])
+    np.testing.assert_allclose(q.to_gtsam()[1], C[:3, :3], rtol=1e-9,
+                               atol=1e-12 * np.abs(C).max())
+
+
+def _gtsam_propagated(gtsam, T1, T2, joint, op):
+    """GTSAM's own first-order propagation with its Jacobians (right perturbations)."""
+    H1, H2 = np.zeros((6, 6), order="F"), np.zeros((6, 6), order="F")
+    if op == "inverse":
+        out = T1.inverse(H1)
+        return out, H1 @ joint[:6, :6] @ H1.T
+    out = T1.compose(T2, H1, H2) if op == "compose" else T1.between(T2, H1, H2)
+    K = np.hstack([H1, H2])
+    return out, K @ joint @ K.T
+
+
+@pytest.mark.parametrize("angle", [None, np.pi - 1e-3])
+def test_gtsam_inverse_compose_between_agree(angle):
+    """Correlated pairs propagated by pcvnotes in both representations and by GTSAM's
+    Jacobians agree to 1e-9 relative after the mapping, also near the half turn."""
+    gtsam = pytest.importorskip("gtsam")
+    rng = np.random.default_rng(42)
+    for _ in range(5):
+        T1, T2 = _gtsam_pose(gtsam, rng, angle), _gtsam_pose(gtsam, rng, angle)
+        L = rng.normal(size=(12, 12)) * 1e-2
+        joint = L @ L.T
+        A1, A2 = lie.se3_adjoint(T1.matrix()), lie.se3_adjoint(T2.matrix())
+        for rep in REPS:
+            m1 = mo.UncertainMotion.from_gtsam(T1, joint[:6, :6], rep)
+            m2 = mo.UncertainMotion.from_gtsam(T2, joint[6:, 6:], rep)
+            C12 = A1 @ joint[:6, 6:] @ A2.T                      # Cov(s1, s2)
+            if rep == "zeta":
+                C12 = mo.J_zeta_s(m1.Z) @ C12 @ mo.J_zeta_s(m2.Z).T
+            ours = {"inverse": m1.inverse(),
+                    # GTSAM T1 T2: T2 acts first, so it is the book's m1 of concatenate(m2, m1)
+                    "compose": mo.concatenate(m1, m2, C12.T),
+                    "between": mo.relative(m1, m2, C12)}
+            for op, um in ours.items():
+                pose, cov_g = _gtsam_propagated(gtsam, T1, T2, joint, op)
+                pose_b, cov_b = um.to_gtsam()
+                np.testing.assert_allclose(pose_b.matrix(), pose.matrix(), atol=1e-12)
+                np.testing.assert_allclose(cov_b, cov_g, rtol=1e-9,
+                                           atol=1e-9 * np.abs(cov_g).max(), err_msg=op + rep)
+
+
+def test_gtsam_samples_read_in_the_books_convention():
+    """Sample in GTSAM's convention (T Exp(xi)), read as the book's twists: the covariance is
+    from_gtsam's (exactly Gaussian for s), and the adjoint-free reading is rejected."""
+    gtsam = pytest.importorskip("gtsam")
+    rng = np.random.default_rng(43)
+    T = _gtsam_pose(gtsam, rng)
+    C = rand_cov(rng, scale=3e-3)
+    xi = stats.sample_gaussian(C, 8000, rng)
+    samples = np.stack([T.compose(gtsam.Pose3.Expmap(x)).matrix() for x in xi])
+    for rep in REPS:
+        _, dev = mo.empirical_twist_covariance(samples, T.matrix(), rep)
+        pred = mo.UncertainMotion.from_gtsam(T, C, rep).cov
+        assert stats.test_covariance_entries(dev, pred, mean=np.zeros(6)).accepted, rep
+        assert not stats.test_covariance_entries(dev, C, mean=np.zeros(6)).accepted, rep
+    # the right perturbation of a rotation, (5.217): GTSAM's inverse Jacobian is -R, the
+    # book's left one (5.38) is -R^T
+    H = np.zeros((6, 6), order="F")
+    T.inverse(H)
+    R = T.rotation().matrix()
+    np.testing.assert_allclose(H[:3, :3], -R, atol=1e-15)
+    np.testing.assert_allclose(mo.rotation_inverse_jacobian(R), -R.T)
+
+
+def test_gtsam_conversions_refuse_bad_input(monkeypatch):
+    rng = np.random.default_rng(44)
+    M = rand_motion(rng)
+    C = rand_cov(rng)
+    bad = M.copy()
+    bad[3, 0] = 0.5
+    with pytest.raises(NotARotationError):
+        mo.UncertainMotion.from_gtsam(bad, C)
+    with pytest.raises(NotARotationError):
+        mo.UncertainMotion.from_gtsam(M * np.r_[1.1, 1.1, 1.1, 1.0][:, None], C)
+    with pytest.raises(ShapeError):
+        mo.UncertainMotion.from_gtsam(M, np.eye(5))
+    with pytest.raises(CovarianceError):
+        mo.UncertainMotion.from_gtsam(M, -C)
+    with pytest.raises(NotARotationError):
+        mo.UncertainRotation.from_gtsam(2 * np.eye(3), np.eye(3))
+    import sys
+    monkeypatch.setitem(sys.modules, "gtsam", None)   # import gtsam now fails
+    with pytest.raises(MissingDependencyError, match="GTSAM"):
+        mo.UncertainMotion(M, C).to_gtsam()
+    with pytest.raises(MissingDependencyError):
+        mo.UncertainRotation(M[:3, :3], C[:3, :3]).to_gtsam()
+    # from a 4x4 matrix the conversion needs no GTSAM
+    assert mo.UncertainMotion.from_gtsam(M, C, "zeta").representation == "zeta"
+
+
+# ---- contracts of issue 11 that need more than one call
+
+
+def test_motions_refuse_non_motions_and_non_rotations():
+    rng = np.random.default_rng(45)
+    M = rand_motion(rng)
+    bad = M.copy()
+    bad[3, 0] = 0.5
+    for f in (lambda A: mo.UncertainMotion(A, np.eye(6) * 1e-4),
+              lambda A: mo.inverse_jacobian(A, "s"),
+              lambda A: mo.concatenation_jacobians(A, M, "zeta"),
+              lambda A: mo.relative_jacobians(M, A, "zeta"),
+              lambda A: mo.perturb_motion(A, np.zeros(6), "s")):
+        with pytest.raises(NotARotationError):
+            f(bad)
+    with pytest.raises(NotARotationError):
+        mo.perturb_rotation(2 * np.eye(3), np.zeros(3))
+    with pytest.raises(NotARotationError):
+        mo.rotation_concatenation_jacobians(np.eye(3), -np.eye(3))
+    cov = np.eye(6)
+    cov[0, 0] = np.nan
+    with pytest.raises(NonFiniteError):
+        mo.propagate_pair(np.eye(6), np.eye(6), cov, np.eye(6))
+    cross = np.zeros((6, 6))
+    cross[2, 3] = np.nan
+    m = mo.UncertainMotion(M, np.eye(6))
+    for check in (True, False):
+        with pytest.raises(NonFiniteError, match="cross_cov"):
+            mo.relative(m, m, cross, check=check)
+
+
+def test_estimate_motion_convergence_error_carries_the_last_iterate():
+    rng = np.random.default_rng(46)
+    X = rng.normal(size=(6, 3))
+    M = rand_motion(rng)
+    Y = X @ M[:3, :3].T + M[:3, 3] + 1e-3 * rng.normal(size=(6, 3))
+    with pytest.raises(ConvergenceError) as info:
+        mo.estimate_motion(X, Y, 1e-6 * np.eye(3), maxiter=0)
+    last = info.value.result
+    assert isinstance(last, mo.MotionEstimate) and last.iterations == 0
+    np.testing.assert_allclose(last.motion.M, mo.motion_from_points_closed_form(
+        X, Y), atol=1e-12)
+    with pytest.raises(ConvergenceError) as info:
+        mo.estimate_motion(X, Y, 1e-6 * np.eye(3), maxiter=1, tol=1e-300)
+    assert info.value.result.iterations == 1
+
+
+@pytest.mark.parametrize("rep", REPS)
+def test_estimate_motion_far_from_the_origin(rep):
+    """At 3e7 the uncentred s normal matrix was singular; the centred estimate is the same
+    motion, and the covariances transform exactly as the twists do."""
+    rng = np.random.default_rng(47)
+    X = rng.normal(size=(8, 3))
+    M = rand_motion(rng)
+    cov_Y = np.diag([1.0, 2.0, 1.5]) * 1e-6
+    Y = X @ M[:3, :3].T + M[:3, 3] + rng.multivariate_normal(np.zeros(3), cov_Y, size=8)
+    ref = mo.estimate_motion(X, Y, cov_Y, rep)
+    b = np.array([3e7, -3e7, 1e7])
+    far = mo.estimate_motion(X, Y + b, cov_Y, rep)
+    np.testing.assert_allclose(far.motion.R, ref.motion.R, atol=1e-8)
+    np.testing.assert_allclose(far.motion.Z - b, ref.motion.Z, atol=1e-7)
+    J = mo.J_s_zeta(b) if rep == "s" else np.eye(6)     # Y shifted: s moves, zeta does not
+    expect = J @ ref.motion.cov @ J.T
+    d = np.sqrt(np.diag(expect))
+    assert np.all(np.abs(far.motion.cov - expect) <= 1e-6 * np.outer(d, d))
+    # X shifted: zeta gets the lever arm S(R a) of the moved reference point
+    a = np.array([5.0, -2.0, 1.0])
+    shifted = mo.estimate_motion(X + a, Y, cov_Y, rep)
+    J = np.eye(6) if rep == "s" else mo.J_s_zeta(ref.motion.R @ a)
+    np.testing.assert_allclose(shifted.motion.cov, J @ ref.motion.cov @ J.T, rtol=1e-7,
+                               atol=1e-12)
+    np.testing.assert_allclose(shifted.sigma0_sq, ref.sigma0_sq, rtol=1e-8)
+
+
+def test_closed_form_refuses_degenerate_points():
+    rng = np.random.default_rng(48)
+    X = rng.normal(size=(6, 3))
+    line = np.outer(np.arange(6.0), [1.0, 2.0, 3.0])
+    with pytest.raises(DegenerateGeometryError):
+        mo.motion_from_points_closed_form(line, line)
+    with pytest.raises(DegenerateGeometryError):
+        mo.motion_from_points_closed_form(X, line)       # the rotation about Y's line is free
+    with pytest.raises(DegenerateGeometryError):
+        mo.motion_from_points_closed_form(X, X, weights=[1, 1, 0, 0, 0, 0])
+
+
+def test_chunked_batches_equal_single_calls(monkeypatch):
+    """Chunk boundaries do not change any result (chunk of 4 against 13 pairs)."""
+    rng = np.random.default_rng(49)
+    n = 13
+    M1, M2 = rand_motion(rng, (n,)), rand_motion(rng, (n,))
+    L = rng.normal(size=(n, 12, 12)) * 1e-2
+    J = L @ np.swapaxes(L, -1, -2)
+    out = {}
+    for chunk in (4096, 4):
+        monkeypatch.setattr(mo, "_CHUNK", chunk)
+        for rep in REPS:
+            m1 = mo.UncertainMotion(M1, J[:, :6, :6], rep)
+            m2 = mo.UncertainMotion(M2, J[:, 6:, 6:], rep)
+            out[chunk, rep] = [mo.relative(m1, m2, J[:, :6, 6:]), mo.concatenate(m2, m1,
+                                                                                 J[:, :6, 6:]),
+                               m1.inverse(), m1.to("s" if rep == "zeta" else "zeta")]
+    for rep in REPS:
+        for a, b in zip(out[4096, rep], out[4, rep]):
+            np.testing.assert_array_equal(a.M, b.M)
+            np.testing.assert_allclose(a.cov, b.cov, rtol=1e-14, atol=1e-18)
+    # the joint check finds an impossible pair in the last chunk
+    J[-1, :6, 6:] += np.eye(6)
+    m1 = mo.UncertainMotion(M1, J[:, :6, :6])
+    m2 = mo.UncertainMotion(M2, J[:, 6:, 6:])
+    with pytest.raises(CovarianceError):
+        mo.relative(m1, m2, J[:, :6, 6:])
+
+
+@settings(max_examples=60, deadline=None)
+@given(st.integers(0, 2**31 - 1), st.floats(-1e-6, 1e-6), st.sampled_from([3, 6, 12]))
+def test_fast_semidefinite_check_accepts_what_the_exact_one_accepts(seed, shift, d):
+    """A matrix with its smallest eigenvalue moved to `shift` times the largest: the fast
+    check raises exactly when validation.check_covariance(semidefinite=True) does, and leaves
+    its input unchanged."""
+    from pcvnotes.lie import _check_semidefinite_fast
+    from pcvnotes.validation import check_covariance
+
+    rng = np.random.default_rng(seed)
+    Q, _ = np.linalg.qr(rng.normal(size=(d, d)))
+    w = rng.uniform(0.1, 1.0, size=d) * 10.0 ** rng.uniform(-4, 4)
+    w[0] = shift * w.max()
+    C = (Q * w) @ Q.T
+    C = 0.5 * (C + C.T)
+    before = C.copy()
+    try:
+        check_covariance(C, d, "C", semidefinite=True)
+        exact = True
+    except CovarianceError:
+        exact = False
+    try:
+        _check_semidefinite_fast(C, d, "C")
+        fast = True
+    except CovarianceError:
+        fast = False
+    assert fast == exact
+    np.testing.assert_array_equal(C, before)
+
+
+@pytest.mark.parametrize("rep", REPS)
+def test_design_matrix_is_the_derivative_of_the_moved_points(rep):
+    """(5.133)/(5.142): [-S(X_a) | I] is d(M(x) X)/dx by finite differences of the exact
+    perturbation, and (5.144) = (5.145) J_zeta_s(Z)."""
+    rng = np.random.default_rng(50)
+    X = rng.normal(size=(5, 3))
+    M = rand_motion(rng)
+    A = mo.motion_design_matrix(X, M, rep)
+    F = num_jac(lambda x: (X @ mo.perturb_motion(M, x, rep)[:3, :3].T
+                           + mo.perturb_motion(M, x, rep)[:3, 3]).ravel(), 6)
+    np.testing.assert_allclose(A.reshape(15, 6), F, atol=1e-8)
+    np.testing.assert_allclose(mo.motion_design_matrix(X, M, "s"),
+                               mo.motion_design_matrix(X, M, "zeta") @ mo.J_zeta_s(M[:3, 3]),
+                               atol=1e-12)

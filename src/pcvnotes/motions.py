@@ -257,8 +257,8 @@ def J_zeta_s(Z):
     return _jzs(check_vectors(Z, 3, "Z"))
 
 
-def _convert(cov, Z, target):
-    return _sandwich(_jsz(Z) if target == "s" else _jzs(Z), cov)
+def _convert(cov, Z, target, out=None):
+    return _sandwich(_jsz(Z) if target == "s" else _jzs(Z), cov, out)
 
 
 def convert_covariance(cov, Z, source, target):
@@ -755,8 +755,7 @@ class UncertainMotion:
             return self
         shape = np.broadcast_shapes(self.M.shape[:-2], self.cov.shape[:-2])
         Z, cov = _flatten(shape, (self.Z, 1), (self.cov, 2))
-        J = _jsz if rep == "s" else _jzs
-        (out,) = _chunked(lambda z, c, o: _sandwich(J(z), c, o[0]), Z.shape[0], (Z, cov),
+        (out,) = _chunked(lambda z, c, o: _convert(c, z, rep, o[0]), Z.shape[0], (Z, cov),
                           ((6, 6),))
         return UncertainMotion._trusted(self.M, out.reshape(shape + (6, 6)), rep)
 
