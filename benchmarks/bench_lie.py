@@ -35,3 +35,29 @@ def test_compare_so3_exp_scipy(benchmark):
     from scipy.spatial.transform import Rotation
     r = np.random.default_rng(0).normal(size=(10_000, 3))
     benchmark(lambda: Rotation.from_rotvec(r).as_matrix())
+
+
+@pytest.mark.compare("lie.so3_exp, 1e5 rotation vectors", "pcvnotes")
+def test_compare_so3_exp_1e5(benchmark):
+    r = np.random.default_rng(0).normal(size=(100_000, 3))
+    benchmark(lie.so3_exp, r)
+
+
+@pytest.mark.compare("lie.so3_exp, 1e5 rotation vectors", "scipy Rotation.from_rotvec")
+def test_compare_so3_exp_1e5_scipy(benchmark):
+    from scipy.spatial.transform import Rotation
+    r = np.random.default_rng(0).normal(size=(100_000, 3))
+    benchmark(lambda: Rotation.from_rotvec(r).as_matrix())
+
+
+@pytest.mark.compare("lie.so3_log, 1e5 rotations", "pcvnotes")
+def test_compare_so3_log(benchmark):
+    R = lie.so3_exp(np.random.default_rng(0).normal(size=(100_000, 3)))
+    benchmark(lie.so3_log, R)
+
+
+@pytest.mark.compare("lie.so3_log, 1e5 rotations", "scipy Rotation.as_rotvec")
+def test_compare_so3_log_scipy(benchmark):
+    from scipy.spatial.transform import Rotation
+    R = lie.so3_exp(np.random.default_rng(0).normal(size=(100_000, 3)))
+    benchmark(lambda: Rotation.from_matrix(R).as_rotvec())

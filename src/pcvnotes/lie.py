@@ -136,6 +136,24 @@ def _cotc(theta):
                       lambda t: (1 - 0.5 * t * np.cos(0.5 * t) / np.sin(0.5 * t)) / t**2)
 
 
+_ROWS = 4096  # rows per chunk: the temporaries of a chunk stay small (no fresh pages per op)
+
+
+def _rowwise(kernel, x, core_in, core_out):
+    """``kernel`` on the flattened batch of ``x`` in chunks of ``_ROWS``, written into one
+    output; the elementwise kernels below allocate a dozen temporaries each, which for long
+    batches would otherwise dominate their cost."""
+    batch = x.shape[:x.ndim - core_in]
+    n = int(np.prod(batch, dtype=int))
+    if n <= _ROWS:
+        return kernel(x)
+    flat = x.reshape((n,) + x.shape[x.ndim - core_in:])
+    out = np.empty((n,) + core_out)
+    for start in range(0, n, _ROWS):
+        out[start:start + _ROWS] = kernel(flat[start:start + _ROWS])
+    return out.reshape(batch + core_out)
+
+
 def _poly_skew(r, c0, c1, c2):
     """``c0 I + c1 S(r) + c2 r r^T`` entry by entry, batched (..., 3, 3)."""
     x, y, z = r[..., 0], r[..., 1], r[..., 2]
@@ -186,7 +204,7 @@ def so3_exp(r):
     -------
     ndarray, shape (..., 3, 3)
     """
-    return _so3_exp(check_vectors(r, 3, "r"))
+    return _rowwise(_so3_exp, check_vectors(r, 3, "r"), 1, (3, 3))
 
 
 def _so3_log(R):
@@ -231,7 +249,7 @@ def so3_log(R):
     ------
     NotARotationError
     """
-    return _so3_log(check_rotation(R))
+    return _rowwise(_so3_log, check_rotation(R), 2, (3,))
 
 
 def _so3_left_jacobian(r):
@@ -257,7 +275,7 @@ def so3_left_jacobian(r):
     -------
     ndarray, shape (..., 3, 3)
     """
-    return _so3_left_jacobian(check_vectors(r, 3, "r"))
+    return _rowwise(_so3_left_jacobian, check_vectors(r, 3, "r"), 1, (3, 3))
 
 
 def _check_not_2pi(theta):
@@ -363,7 +381,7 @@ def se3_exp(s):
     -------
     ndarray, shape (..., 4, 4)
     """
-    return _se3_exp(check_vectors(s, 6, "s"))
+    return _rowwise(_se3_exp, check_vectors(s, 6, "s"), 1, (4, 4))
 
 
 def _se3_log(M):
@@ -381,7 +399,7 @@ def se3_log(M):
 
     ``r = log(R)^vee`` and ``t = V(r)^-1 T`` (5.56), (5.115).
     """
-    return _se3_log(check_motion(M, "M"))
+    return _rowwise(_se3_log, check_motion(M, "M"), 2, (6,))
 
 
 def _se3_adjoint(M):
