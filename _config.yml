@@ -71,6 +71,9 @@ sphinx:
     # a failing cell fails the build (Jupyter Book does not do this by default)
     nb_execution_raise_on_error: true
     nb_execution_show_tb: true
+    # Markdown outputs (the ledger's coverage and power tables) are parsed as MyST: tables,
+    # cross-references to the package reference
+    nb_render_markdown_format: myst
     # sympy results render as typeset math, not as PNG
     nb_mime_priority_overrides:
       - ["html", "text/latex", 5]

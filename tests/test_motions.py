@@ -745,36 +745,6 @@ def test_chunked_batches_equal_single_calls(monkeypatch):
         mo.relative(m1, m2, J[:, :6, 6:])
 
 
-@settings(max_examples=60, deadline=None)
-@given(st.integers(0, 2**31 - 1), st.floats(-1e-6, 1e-6), st.sampled_from([3, 6, 12]))
-def test_fast_semidefinite_check_accepts_what_the_exact_one_accepts(seed, shift, d):
-    """A matrix with its smallest eigenvalue moved to `shift` times the largest: the fast
-    check raises exactly when validation.check_covariance(semidefinite=True) does, and leaves
-    its input unchanged."""
-    from pcvnotes.lie import _check_semidefinite_fast
-    from pcvnotes.validation import check_covariance
-
-    rng = np.random.default_rng(seed)
-    Q, _ = np.linalg.qr(rng.normal(size=(d, d)))
-    w = rng.uniform(0.1, 1.0, size=d) * 10.0 ** rng.uniform(-4, 4)
-    w[0] = shift * w.max()
-    C = (Q * w) @ Q.T
-    C = 0.5 * (C + C.T)
-    before = C.copy()
-    try:
-        check_covariance(C, d, "C", semidefinite=True)
-        exact = True
-    except CovarianceError:
-        exact = False
-    try:
-        _check_semidefinite_fast(C, d, "C")
-        fast = True
-    except CovarianceError:
-        fast = False
-    assert fast == exact
-    np.testing.assert_array_equal(C, before)
-
-
 @pytest.mark.parametrize("rep", REPS)
 def test_design_matrix_is_the_derivative_of_the_moved_points(rep):
     """(5.133)/(5.142): [-S(X_a) | I] is d(M(x) X)/dx by finite differences of the exact

@@ -121,7 +121,7 @@ class Ledger:
         """
         report = stats.power(result, **alternatives)
         self._tests.append({"label": str(label), "test": result.name,
-                            "accepted": bool(result.accepted), "n": result.setup.get("n"),
+                            "accepted": bool(result.accepted), "n": _sample_size(result),
                             "alpha": result.alpha, "level": level,
                             "powers": [_power_row(r) for r in report]})
         if report.min < level:
@@ -142,7 +142,7 @@ class Ledger:
         kw = {} if upper is None else {"upper": upper}
         size = stats.detectable_error(result, family, level, **kw)
         self._tests.append({"label": str(label), "test": result.name,
-                            "accepted": bool(result.accepted), "n": result.setup.get("n"),
+                            "accepted": bool(result.accepted), "n": _sample_size(result),
                             "alpha": result.alpha, "level": level,
                             "detectable": {"family": family, "size": size,
                                            "reason": str(reason)}})
@@ -213,6 +213,12 @@ class Ledger:
             return data
         glue(GLUE_KEY, _Json(data), display=False)
         return data
+
+
+def _sample_size(result):
+    """Samples of the test (for a variance-factor test: the number of estimates)."""
+    setup = result.setup or {}
+    return setup.get("n", setup.get("k"))
 
 
 def _power_row(r):

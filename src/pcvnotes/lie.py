@@ -16,10 +16,9 @@ not, and are what the other functions of the package call on arrays they have bu
 
 import numpy as np
 
-from .errors import DegenerateGeometryError, NotARotationError, SingularMatrixError
+from .errors import DegenerateGeometryError, SingularMatrixError
 from .validation import (
     check_batch,
-    check_covariance,
     check_matrices,
     check_motion,
     check_rotation,
@@ -475,84 +474,3 @@ def procrustes_rotation(H, proper=True, rtol=1e-9):
         d = np.where(flip, -1.0, 1.0)
         V = V * np.stack([np.ones_like(d), np.ones_like(d), d], -1)[..., None, :]
     return V @ np.swapaxes(U, -1, -2)
-
-
-# --------------------------------------------------------------------------------------------
-# fast batched checks (private; see motions). They accept exactly what validation accepts.
-# --------------------------------------------------------------------------------------------
-
-
-def _check_rotation_fast(R, name="R", atol=1e-8):
-    """:func:`pcvnotes.validation.check_rotation` with the determinant as a triple product
-    (a batched ``np.linalg.det`` costs ten times the orthogonality test)."""
-    R = check_matrices(R, (3, 3), name)
-    err = np.abs(np.swapaxes(R, -1, -2) @ R - np.eye(3))
-    det = np.einsum("...i,...i->...", R[..., 0, :], _cross(R[..., 1, :], R[..., 2, :]))
-    if np.any(err > atol) or np.any(det < 0):
-        return check_rotation(R, name, atol)  # raises, with the full message
-    return R
-
-
-def _check_motion_fast(M, name="M", atol=1e-8):
-    M = check_matrices(M, (4, 4), name)
-    if np.any(np.abs(M[..., 3, :] - np.array([0.0, 0.0, 0.0, 1.0])) > atol):
-        raise NotARotationError(f"{name} is not a motion matrix: its last row must be "
-                                "(0, 0, 0, 1)")
-    _check_rotation_fast(M[..., :3, :3], f"the rotation block of {name}", atol)
-    return M
-
-
-_FAST_CHUNK = 4096
-
-
-def _cholesky_soa_ok(K):
-    """True where the matrices of K (n, n, k) -- batch axis last, lower triangle used -- have a
-    Cholesky factorization (all pivots positive, NaN fails). K is overwritten.
-
-    The batch axis last makes every step one contiguous vector operation over the batch, which
-    for small n is several times faster than ``np.linalg.cholesky``'s call per matrix. A
-    diagonal jitter ``1e-12 diag(K)`` is added first: a factorization then exists iff the
-    correlation matrix plus ``1e-12 I`` is positive definite (congruence by the diagonal), which
-    bounds the smallest eigenvalue below by ``-1e-12`` times the largest variance, well inside
-    the exact semidefinite check's tolerance.
-    """
-    n = K.shape[0]
-    diag = K.reshape((n * n,) + K.shape[2:])[::n + 1]  # a view of the diagonals
-    if np.any(diag < 0):
-        return np.zeros(K.shape[2:], dtype=bool)
-    dmax = np.max(diag, axis=0)
-    # a zero variance gets the jitter of the largest one, so that the bound stays relative
-    diag += 1e-12 * np.where(diag > 0, diag, np.where(dmax > 0, dmax, 1.0))
-    ok = np.ones(K.shape[2:], dtype=bool)
-    for j in range(n):
-        if j:
-            K[j:, j] -= np.einsum("iak,ak->ik", K[j:, :j], K[j, :j])
-        pivot = K[j, j]
-        ok &= pivot > 0
-        K[j:, j] /= np.sqrt(np.where(pivot > 0, pivot, 1.0))  # a failed pivot need not be exact
-    return ok
-
-
-def _semidefinite_fast_pass(A, rtol):
-    """True if every matrix of A (k, n, n) certainly passes the exact semidefinite check."""
-    scale = np.max(np.abs(A), axis=(-2, -1))
-    asym = np.max(np.abs(A - np.swapaxes(A, -1, -2)), axis=(-2, -1))
-    if np.any(asym > rtol * np.maximum(scale, np.finfo(float).tiny)):
-        return False
-    return bool(np.all(_cholesky_soa_ok(np.moveaxis(A, 0, -1).copy())))  # a copy: overwritten
-
-
-def _check_semidefinite_fast(cov, dim, name, rtol=1e-9):
-    """:func:`pcvnotes.validation.check_covariance` with ``semidefinite=True``, batched fast.
-
-    Where the Cholesky test of :func:`_cholesky_soa_ok` fails, the exact eigenvalue check runs
-    (which then raises, or accepts a matrix that is semidefinite within its tolerance), so
-    exactly what the exact check accepts is accepted. The batch is processed in chunks that stay
-    in the cache.
-    """
-    arr = check_matrices(cov, (dim, dim), name)
-    flat = arr.reshape((-1, dim, dim))
-    for start in range(0, flat.shape[0], _FAST_CHUNK):
-        if not _semidefinite_fast_pass(flat[start:start + _FAST_CHUNK], rtol):
-            return check_covariance(arr, dim, name, semidefinite=True, rtol=rtol)
-    return arr

@@ -39,10 +39,6 @@ from .errors import (
 )
 from .ghm import solve_spd
 from .lie import (
-    _check_motion_fast,
-    _check_rotation_fast,
-    _check_semidefinite_fast,
-    _cholesky_soa_ok,
     _cross,
     _motion_matrix,
     _se3_adjoint,
@@ -55,15 +51,18 @@ from .lie import (
 )
 from .stats import sample_gaussian
 from .validation import (
+    _cholesky_soa_ok,
     check_batch,
     check_covariance,
     check_finite,
     check_integer,
     check_matrices,
+    check_motion,
     check_option,
     check_point_configuration,
     check_positive,
     check_rng,
+    check_rotation,
     check_vectors,
 )
 
@@ -222,7 +221,7 @@ def _pose_matrix(pose, name="pose"):
     """A 4x4 motion matrix from a ``gtsam.Pose3`` or an array."""
     if hasattr(pose, "matrix") and callable(pose.matrix):
         pose = pose.matrix()
-    return _check_motion_fast(pose, name)
+    return check_motion(pose, name)
 
 
 # --------------------------------------------------------------------------------------------
@@ -268,7 +267,7 @@ def convert_covariance(cov, Z, source, target):
     (the note prints ``J_s_zeta`` in the second formula too; see the book's errata).
     """
     _rep(source, "source"), _rep(target, "target")
-    cov = _check_semidefinite_fast(cov, 6, "cov")
+    cov = check_covariance(cov, 6, "cov", semidefinite=True)
     Z = check_vectors(Z, 3, "Z")
     check_batch(cov=(cov, 2), Z=(Z, 1))
     if source == target:
@@ -283,7 +282,7 @@ def convert_covariance(cov, Z, source, target):
 
 def perturb_rotation(R, r):
     """Uncertain rotation ``R_ = R(r) R`` (5.21); ``r`` (..., 3), ``R`` (..., 3, 3)."""
-    R = _check_rotation_fast(R, "R")
+    R = check_rotation(R, "R")
     r = check_vectors(r, 3, "r")
     check_batch(R=(R, 2), r=(r, 1))
     return _so3_exp(r) @ R
@@ -301,7 +300,7 @@ def perturb_motion(M, x, representation):
     ``"s"``: ``exp(hat(s)) M`` (5.52); ``"zeta"``: ``[[R(rho) R, Z + tau], [0, 1]]`` (5.54).
     """
     rep = _rep(representation)
-    M = _check_motion_fast(M, "M")
+    M = check_motion(M, "M")
     x = check_vectors(x, 6, "x")
     check_batch(M=(M, 2), x=(x, 1))
     return _perturb_motion(M, x, rep)
@@ -326,8 +325,8 @@ def _rotation_deviation(R_hat, R):
 
 def rotation_deviation(R_hat, R):
     """Rotation vector ``r`` with ``R_hat = R(r) R``: ``log(R_hat R^T)^vee`` (exact (5.117))."""
-    R_hat = _check_rotation_fast(R_hat, "R_hat")
-    R = _check_rotation_fast(R, "R")
+    R_hat = check_rotation(R_hat, "R_hat")
+    R = check_rotation(R, "R")
     check_batch(R_hat=(R_hat, 2), R=(R, 2))
     return _rotation_deviation(R_hat, R)
 
@@ -349,8 +348,8 @@ def motion_deviation(M_hat, M, representation):
     errata.)
     """
     rep = _rep(representation)
-    M_hat = _check_motion_fast(M_hat, "M_hat")
-    M = _check_motion_fast(M, "M")
+    M_hat = check_motion(M_hat, "M_hat")
+    M = check_motion(M, "M")
     check_batch(M_hat=(M_hat, 2), M=(M, 2))
     return _motion_deviation(M_hat, M, rep)
 
@@ -373,11 +372,11 @@ def empirical_twist_covariance(M_samples, M_true, representation):
     deviations : ndarray (K, 6)
     """
     rep = _rep(representation)
-    M_samples = _check_motion_fast(M_samples, "M_samples")
+    M_samples = check_motion(M_samples, "M_samples")
     if M_samples.ndim != 3 or M_samples.shape[0] < 1:
         raise ShapeError(f"M_samples must have shape (K, 4, 4) with K >= 1, got "
                          f"{M_samples.shape}")
-    M_true = _check_motion_fast(M_true, "M_true")
+    M_true = check_motion(M_true, "M_true")
     if M_true.ndim != 2:
         raise ShapeError(f"M_true must have shape (4, 4), got {M_true.shape}")
     x = _motion_deviation(M_samples, M_true, rep)
@@ -395,7 +394,7 @@ def adjoint(M, representation="s"):
     ``ds_ad = Ad(M) ds`` with ``M(ds_ad) M = M M(ds)`` (5.71)/(5.92), to first order.
     """
     _rep(representation)
-    return _se3_adjoint(_check_motion_fast(M, "M"))
+    return _se3_adjoint(check_motion(M, "M"))
 
 
 def _ad(R, Z):
@@ -431,7 +430,7 @@ def inverse_jacobian(M, representation):
     ``"zeta"``: ``-[[R^T, 0], [R^T S(Z), R^T]]`` (5.97), (5.233). Shape (..., 6, 6).
     """
     rep = _rep(representation)
-    M = _check_motion_fast(M, "M")
+    M = check_motion(M, "M")
     return _inverse_jacobian(M[..., :3, :3], M[..., :3, 3], rep)
 
 
@@ -450,8 +449,8 @@ def concatenation_jacobians(M2, M1, representation):
     on both. Shapes (..., 6, 6).
     """
     rep = _rep(representation)
-    M2 = _check_motion_fast(M2, "M2")
-    M1 = _check_motion_fast(M1, "M1")
+    M2 = check_motion(M2, "M2")
+    M1 = check_motion(M1, "M1")
     shape = check_batch(M2=(M2, 2), M1=(M1, 2))
     J1, J2 = _concatenation_jacobians(M2[..., :3, :3], M2[..., :3, 3], M1[..., :3, 3], rep)
     J2 = np.eye(6) if J2 is None else J2
@@ -477,8 +476,8 @@ def relative_jacobians(M1, M2, representation):
     ``dtau12 = R1^T S(Z2 - Z1) drho1 + R1^T (dtau2 - dtau1)`` (5.108).
     """
     rep = _rep(representation)
-    M1 = _check_motion_fast(M1, "M1")
-    M2 = _check_motion_fast(M2, "M2")
+    M1 = check_motion(M1, "M1")
+    M2 = check_motion(M2, "M2")
     shape = check_batch(M1=(M1, 2), M2=(M2, 2))
     J1, J2 = _relative_jacobians(M1[..., :3, :3], M1[..., :3, 3], M2[..., :3, 3], rep)
     return (np.broadcast_to(J1, shape + (6, 6)).copy(), np.broadcast_to(J2, shape + (6, 6)).copy())
@@ -486,13 +485,13 @@ def relative_jacobians(M1, M2, representation):
 
 def rotation_inverse_jacobian(R):
     """``dr^(-1) = -R^T dr`` (5.38) for ``R_^-1 = R(r^(-1)) R^T``."""
-    return -_t(_check_rotation_fast(R, "R"))
+    return -_t(check_rotation(R, "R"))
 
 
 def rotation_concatenation_jacobians(R2, R1):
     """``(R2, I)`` of ``dr = R2 dr1 + dr2`` for ``R = R2 R1`` (5.42)."""
-    R2 = _check_rotation_fast(R2, "R2")
-    R1 = _check_rotation_fast(R1, "R1")
+    R2 = check_rotation(R2, "R2")
+    R1 = check_rotation(R1, "R1")
     shape = check_batch(R2=(R2, 2), R1=(R1, 2))
     return (np.broadcast_to(R2, shape + (3, 3)).copy(),
             np.broadcast_to(_EYE3, shape + (3, 3)).copy())
@@ -500,8 +499,8 @@ def rotation_concatenation_jacobians(R2, R1):
 
 def rotation_relative_jacobians(R1, R2):
     """``(-R1^T, R1^T)`` of ``dr12 = R1^T (dr2 - dr1)`` for ``R12 = R1^T R2`` (5.49)."""
-    R1 = _check_rotation_fast(R1, "R1")
-    R2 = _check_rotation_fast(R2, "R2")
+    R1 = check_rotation(R1, "R1")
+    R2 = check_rotation(R2, "R2")
     shape = check_batch(R1=(R1, 2), R2=(R2, 2))
     R1t = np.broadcast_to(_t(R1), shape + (3, 3))
     return -R1t, R1t.copy()
@@ -512,7 +511,7 @@ def _check_joint(C11, C22, C12, name="joint covariance"):
     semidefinite; C11 and C22 are known to be (validated), C12 need not be finite.
 
     The fast test factors the lower triangle only, batch axis last (see
-    :func:`pcvnotes.lie._cholesky_soa_ok`); where it fails, the exact check of the full matrix
+    ``pcvnotes.validation._cholesky_soa_ok``); where it fails, the exact check of the full matrix
     decides (and names a NaN in the cross covariance).
     """
     d = C11.shape[-1]
@@ -555,8 +554,8 @@ def propagate_pair(J1, J2, cov1, cov2, cross_cov=None, check=True):
     m, d1, d2 = J1.shape[-2], J1.shape[-1], J2.shape[-1]
     if J2.shape[-2] != m:
         raise ShapeError(f"J1 {J1.shape} and J2 {J2.shape} must have the same number of rows")
-    cov1 = _check_semidefinite_fast(cov1, d1, "cov1")
-    cov2 = _check_semidefinite_fast(cov2, d2, "cov2")
+    cov1 = check_covariance(cov1, d1, "cov1", semidefinite=True)
+    cov2 = check_covariance(cov2, d2, "cov2", semidefinite=True)
     items = dict(J1=(J1, 2), J2=(J2, 2), cov1=(cov1, 2), cov2=(cov2, 2))
     if cross_cov is not None:
         cross_cov = check_matrices(cross_cov, (d1, d2), "cross_cov")
@@ -569,7 +568,7 @@ def propagate_pair(J1, J2, cov1, cov2, cross_cov=None, check=True):
         else:
             joint = np.concatenate([np.concatenate([c1, c12], -1),
                                     np.concatenate([_t(c12), c2], -1)], -2)
-            _check_semidefinite_fast(joint, d1 + d2, "joint covariance")
+            check_covariance(joint, d1 + d2, "joint covariance", semidefinite=True)
     return _propagate(J1, J2, cov1, cov2, cross_cov)
 
 
@@ -594,8 +593,8 @@ class UncertainRotation:
     cov: np.ndarray
 
     def __post_init__(self):
-        R = _check_rotation_fast(self.R, "R")
-        cov = _check_semidefinite_fast(self.cov, 3, "cov")
+        R = check_rotation(self.R, "R")
+        cov = check_covariance(self.cov, 3, "cov", semidefinite=True)
         check_batch(R=(R, 2), cov=(cov, 2))
         object.__setattr__(self, "R", R)
         object.__setattr__(self, "cov", cov)
@@ -615,7 +614,7 @@ class UncertainRotation:
         """
         alpha = check_vectors(alpha, 3, "alpha")
         ax = _axes(axes)
-        cov_alpha = _check_semidefinite_fast(cov_alpha, 3, "cov_alpha")
+        cov_alpha = check_covariance(cov_alpha, 3, "cov_alpha", semidefinite=True)
         check_batch(alpha=(alpha, 1), cov_alpha=(cov_alpha, 2))
         J = _euler_jacobian(alpha, ax)
         return cls._trusted(_euler_matrix(alpha, ax), _sandwich(J, cov_alpha))
@@ -655,8 +654,8 @@ class UncertainRotation:
         Since ``R Exp(w) = Exp(R w) R``, the book's left rotation vector is ``r = R w`` to every
         order (the adjoint of SO(3) is ``R``, (5.34)), and ``Sigma_rr = R cov R^T``.
         """
-        R = _check_rotation_fast(rot.matrix() if hasattr(rot, "matrix") else rot, "rot")
-        cov = _check_semidefinite_fast(cov, 3, "cov")
+        R = check_rotation(rot.matrix() if hasattr(rot, "matrix") else rot, "rot")
+        cov = check_covariance(cov, 3, "cov", semidefinite=True)
         check_batch(rot=(R, 2), cov=(cov, 2))
         return cls._trusted(R, _sandwich(R, cov))
 
@@ -701,8 +700,8 @@ class UncertainMotion:
 
     def __post_init__(self):
         _rep(self.representation)
-        M = _check_motion_fast(self.M, "M")
-        cov = _check_semidefinite_fast(self.cov, 6, "cov")
+        M = check_motion(self.M, "M")
+        cov = check_covariance(self.cov, 6, "cov", semidefinite=True)
         check_batch(M=(M, 2), cov=(cov, 2))
         object.__setattr__(self, "M", M)
         object.__setattr__(self, "cov", cov)
@@ -710,7 +709,7 @@ class UncertainMotion:
     @classmethod
     def from_rt(cls, R, Z, cov, representation="s"):
         """From the rotation ``R`` (..., 3, 3) and the translation ``Z`` (..., 3)."""
-        R = _check_rotation_fast(R, "R")
+        R = check_rotation(R, "R")
         Z = check_vectors(Z, 3, "Z")
         check_batch(R=(R, 2), Z=(Z, 1))
         return cls(_motion_matrix(R, Z), cov, representation)
@@ -811,7 +810,7 @@ class UncertainMotion:
         """
         rep = _rep(representation)
         M = _pose_matrix(pose)
-        cov = _check_semidefinite_fast(cov, 6, "cov")
+        cov = check_covariance(cov, 6, "cov", semidefinite=True)
         check_batch(pose=(M, 2), cov=(cov, 2))
         return cls._trusted(M, _sandwich(_se3_adjoint(M), cov), "s").to(rep)
 
@@ -1011,8 +1010,8 @@ def pair_from_joint(M1, M2, cov_joint, representation="s"):
     """
     rep = _rep(representation)
     cov_joint = check_covariance(cov_joint, 12, "cov_joint", semidefinite=True)
-    M1 = _check_motion_fast(M1, "M1")
-    M2 = _check_motion_fast(M2, "M2")
+    M1 = check_motion(M1, "M1")
+    M2 = check_motion(M2, "M2")
     check_batch(M1=(M1, 2), M2=(M2, 2), cov_joint=(cov_joint, 2))
     S11, S22, S12 = cov_joint[..., :6, :6], cov_joint[..., 6:, 6:], cov_joint[..., :6, 6:]
     return (UncertainMotion._trusted(M1, S11, rep), UncertainMotion._trusted(M2, S22, rep), S12)
@@ -1206,7 +1205,7 @@ def motion_design_matrix(X, M, representation):
     X = check_vectors(X, 3, "X")
     if X.ndim != 2:
         raise ShapeError(f"X must have shape (I, 3), got {X.shape}")
-    M = _check_motion_fast(M, "M")
+    M = check_motion(M, "M")
     return _design(X, M[..., :3, :3], M[..., :3, 3], rep)
 
 
@@ -1261,7 +1260,7 @@ def estimate_motion(X, Y, cov_Y, representation="s", M0=None, maxiter=30, tol=1e
     tol = check_positive(tol, "tol")
     batch = Y.shape[:-2]
     if M0 is not None:
-        M0 = _check_motion_fast(M0, "M0")
+        M0 = check_motion(M0, "M0")
         if np.broadcast_shapes(M0.shape[:-2], batch) != batch:
             raise ShapeError(f"the batch axes of M0 {M0.shape[:-2]} must broadcast to those of "
                              f"Y {batch}")
@@ -1368,7 +1367,7 @@ def ray_pose_covariance(R, Z, points, sigma_ray, representation="zeta"):
         similarity (scale-free condition number of the bordered normal matrix above 1e13).
     """
     rep = _rep(representation)
-    R = _check_rotation_fast(R, "R")
+    R = check_rotation(R, "R")
     Z = check_vectors(Z, 3, "Z")
     X = check_vectors(points, 3, "points", min_count=3)
     sigma_ray = check_positive(sigma_ray, "sigma_ray")

@@ -48,6 +48,7 @@ __all__ = [
 MAX_CONDITION = 1e13
 
 _TINY = np.finfo(float).tiny
+_CHUNK = 4096  # matrices per block of the batched Cholesky test: the block stays in the cache
 
 
 def check_finite(a, name="array"):
@@ -161,6 +162,10 @@ def check_covariance(cov, dim=None, name="cov", semidefinite=False, rtol=1e-9,
                               f"{np.max(asym / np.maximum(scale, _TINY)):.2g} of its largest "
                               "entry)")
     if semidefinite:
+        flat = arr.reshape((-1,) + arr.shape[-2:])
+        if all(np.all(_cholesky_soa_ok(np.moveaxis(flat[k:k + _CHUNK], 0, -1).copy()))
+               for k in range(0, flat.shape[0], _CHUNK)):
+            return arr  # certainly semidefinite within the tolerance below (see _cholesky_soa_ok)
         eig = np.linalg.eigvalsh(arr)
         if np.any(eig < -rtol * np.maximum(eig[..., -1:], _TINY)):
             raise CovarianceError(f"{name} is not positive semidefinite (smallest eigenvalue "
@@ -194,7 +199,8 @@ def check_rotation(R, name="R", atol=1e-8):
     """
     R = check_matrices(R, (3, 3), name)
     err = np.abs(np.swapaxes(R, -1, -2) @ R - np.eye(3)).max(axis=(-2, -1), initial=0.0)
-    det = np.linalg.det(R)
+    # the determinant as a triple product: a batched np.linalg.det costs ten times this test
+    det = np.einsum("...i,...i->...", R[..., 0, :], np.cross(R[..., 1, :], R[..., 2, :]))
     if np.any(err > atol) or np.any(det < 0):
         raise NotARotationError(
             f"{name} is not a rotation matrix (max |R^T R - I| = {np.max(err, initial=0):.2e}, "
@@ -363,3 +369,32 @@ def check_point_configuration(points, rank, name="points", rtol=1e-9):
             f"the {name} are {what}: singular value {rank} of the centred coordinates is "
             f"{ratio:.2g} of the largest (criterion > {rtol:g})")
     return s
+
+
+def _cholesky_soa_ok(K):
+    """True where the matrices of K (n, n, k) -- batch axis last, lower triangle used -- have a
+    Cholesky factorization (all pivots positive, NaN fails). K is overwritten.
+
+    The batch axis last makes every step one contiguous vector operation over the batch, which
+    for small n is several times faster than ``np.linalg.cholesky``'s call per matrix. A
+    diagonal jitter ``1e-12 diag(K)`` is added first: a factorization then exists iff the
+    correlation matrix plus ``1e-12 I`` is positive definite (congruence by the diagonal), which
+    bounds the smallest eigenvalue below by ``-1e-12`` times the largest variance, well inside
+    the exact semidefinite check's tolerance; where it fails, the exact check decides, so the
+    fast test accepts exactly what the exact one accepts.
+    """
+    n = K.shape[0]
+    diag = K.reshape((n * n,) + K.shape[2:])[::n + 1]  # a view of the diagonals
+    if np.any(diag < 0):
+        return np.zeros(K.shape[2:], dtype=bool)
+    dmax = np.max(diag, axis=0)
+    # a zero variance gets the jitter of the largest one, so that the bound stays relative
+    diag += 1e-12 * np.where(diag > 0, diag, np.where(dmax > 0, dmax, 1.0))
+    ok = np.ones(K.shape[2:], dtype=bool)
+    for j in range(n):
+        if j:
+            K[j:, j] -= np.einsum("iak,ak->ik", K[j:, :j], K[j, :j])
+        pivot = K[j, j]
+        ok &= pivot > 0
+        K[j:, j] /= np.sqrt(np.where(pivot > 0, pivot, 1.0))  # a failed pivot need not be exact
+    return ok
