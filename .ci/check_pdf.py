@@ -87,7 +87,9 @@ def main():
     missing_glyphs = sorted(set(re.findall(r"Missing character: There is no (\S+)", log)))
 
     tex = (latex_dir / (args.pdf.stem + ".tex")).read_text(encoding="utf8")
-    graphics = re.findall(r"\\sphinxincludegraphics(?:\[[^\]]*\])?\{\{?([^}]+)\}", tex)
+    # Sphinx writes {{name}.ext} (the name braced so that dots in it are safe) or {name.ext}
+    graphics = ["".join(m) for m in re.findall(
+        r"\\sphinxincludegraphics(?:\[[^\]]*\])?\{(?:\{([^}]+)\}([^}]*)|([^{}]+))\}", tex)]
     for g in graphics:
         if not any((latex_dir / (g + ext)).is_file() for ext in ("", ".pdf", ".png", ".jpg")):
             problems.append(f"figure file missing: {g}")
