@@ -7,8 +7,10 @@ from hypothesis import strategies as st
 from scipy import stats as sst
 
 from pcvnotes import (
+    ArgumentTypeError,
     CovarianceError,
     InsufficientDataError,
+    InvalidValueError,
     NonFiniteError,
     ShapeError,
     SingularMatrixError,
@@ -56,13 +58,13 @@ def test_bias_batched():
 
 
 def test_bias_bad_input():
-    with pytest.raises(CovarianceError):
+    with pytest.raises(InvalidValueError):
         m.bias_covariance(3, 0.0, 1.0)
-    with pytest.raises(CovarianceError):
+    with pytest.raises(InvalidValueError):
         m.bias_covariance(3, 1.0, -1.0)
     with pytest.raises(InsufficientDataError):
         m.bias_covariance(0, 1.0, 1.0)
-    with pytest.raises(ShapeError):
+    with pytest.raises(ArgumentTypeError):
         m.bias_covariance(2.5, 1.0, 1.0)
     with pytest.raises(NonFiniteError):
         m.bias_covariance(3, np.nan, 1.0)
@@ -139,7 +141,7 @@ def test_ar1_batched_and_bad_input():
     for bad in (1.0, -1.0, 1.5):
         with pytest.raises(CovarianceError):
             m.ar1_covariance(4, bad, 1.0)
-    with pytest.raises(CovarianceError):
+    with pytest.raises(InvalidValueError):
         m.ar1_gls_variance(4, 0.2, 0.0)
 
 
@@ -260,7 +262,7 @@ def test_equal_weight_factor(v):
 def test_equal_weight_factor_errors_and_axis():
     assert m.equal_weight_factor(np.ones((3, 4))).shape == (3,)
     np.testing.assert_allclose(m.equal_weight_factor([1.0, 4.0]), 2.5 * 0.625)
-    with pytest.raises(CovarianceError):
+    with pytest.raises(InvalidValueError):
         m.equal_weight_factor([1.0, 0.0])
 
 

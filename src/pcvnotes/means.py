@@ -14,8 +14,22 @@ All functions broadcast over leading batch axes; matrices are ``(..., N, N)``.
 
 import numpy as np
 
-from .errors import CovarianceError, InsufficientDataError, ShapeError, SingularMatrixError
-from .validation import check_covariance, check_finite, check_matrices, check_vectors
+from .errors import (
+    CovarianceError,
+    InsufficientDataError,
+    ShapeError,
+    SingularMatrixError,
+)
+from .validation import (
+    check_batch,
+    check_covariance,
+    check_finite,
+    check_integer,
+    check_matrices,
+    check_positive,
+    check_rng,
+    check_vectors,
+)
 
 __all__ = [
     "bias_covariance",
@@ -50,21 +64,15 @@ __all__ = [
 # --------------------------------------------------------------------------------------------
 # helpers
 
-def _check_n(n, minimum=1):
-    if isinstance(n, (bool, np.bool_)) or not isinstance(n, (int, np.integer)):
-        raise ShapeError(f"n must be an integer number of observations, got {n!r}")
+def _check_n(n, minimum=1, name="n"):
+    n = check_integer(n, name)
     if n < minimum:
-        raise InsufficientDataError(f"n must be >= {minimum}, got {n}")
-    return int(n)
+        raise InsufficientDataError(f"{name} must be >= {minimum}, got {n}")
+    return n
 
 
 def _positive(x, name, allow_zero=False):
-    arr = check_finite(x, name)
-    bad = arr < 0 if allow_zero else arr <= 0
-    if np.any(bad):
-        rel = ">= 0" if allow_zero else "> 0"
-        raise CovarianceError(f"{name} must be {rel}, got {arr}")
-    return arr
+    return np.asarray(check_positive(x, name, allow_zero=allow_zero), dtype=float)
 
 
 def _rank_one_update(n, d, b):
@@ -101,9 +109,22 @@ def _design(X, n=None):
     N, U = X.shape[-2:]
     if n is not None and N != n:
         raise ShapeError(f"X has {N} rows but the covariance is {n}x{n}")
+    if U < 1:
+        raise ShapeError(f"X must have at least one column, got shape {X.shape}")
     if N < U:
         raise InsufficientDataError(f"X has N = {N} rows and U = {U} columns: need N >= U")
+    # scale-free rank test: singular values of X with unit columns (independent of the units
+    # of the parameters)
+    norms = np.linalg.norm(X, axis=-2, keepdims=True)
+    if np.any(norms == 0):
+        raise SingularMatrixError("X has a zero column: the parameters are not determined")
+    sv = np.linalg.svd(X / norms, compute_uv=False)
+    if np.any(sv[..., -1] <= _RANK_TOL * sv[..., 0]):
+        raise SingularMatrixError("X has linearly dependent columns: X^T Sigma^-1 X is singular")
     return X
+
+
+_RANK_TOL = 1e-10
 
 
 def _sym(A):
@@ -341,11 +362,18 @@ def ar1_simulate(rng, size, n, a, sigma_e):
     -------
     ndarray, shape (size, n)
     """
+    rng = check_rng(rng)
+    size = _check_n(size, name="size")
     n = _check_n(n)
     a = _check_a(a)
     se = _positive(sigma_e, "sigma_e")
-    if not isinstance(rng, np.random.Generator):
-        raise TypeError("rng must be a numpy.random.Generator")
+    try:
+        ok = np.broadcast_shapes(a.shape, se.shape, (size,)) == (size,)
+    except ValueError:
+        ok = False
+    if not ok:
+        raise ShapeError(f"a {a.shape} and sigma_e {se.shape} must be scalars or broadcast "
+                         f"against (size,) = ({size},)")
     e = rng.standard_normal((size, n)) * np.asarray(se)[..., None]
     b = np.empty_like(e)
     b[:, 0] = e[:, 0] / np.sqrt(1 - a**2)
@@ -392,6 +420,7 @@ def gls_mean(y, cov):
     """
     cov = check_covariance(cov, name="cov")
     y = check_vectors(y, cov.shape[-1], "y")
+    check_batch(y=(y, 1), cov=(cov, 2))
     c, var = mean_weights(cov)
     return np.einsum("...n,...n->...", y, c), var
 
@@ -413,6 +442,7 @@ def bias_normal_matrix(X, cov_yy, cov_bb):
     X = _design(X, cov_yy.shape[-1])
     U = X.shape[-1]
     cov_bb = check_covariance(cov_bb, dim=U, name="cov_bb")
+    check_batch(X=(X, 2), cov_yy=(cov_yy, 2), cov_bb=(cov_bb, 2))
     M = _sym(np.swapaxes(X, -1, -2) @ _solve(cov_yy, X, "cov_yy"))
     W = _sym(np.linalg.inv(cov_bb))
     M, W = np.broadcast_arrays(M, W)
@@ -442,6 +472,7 @@ def bias_parameter_covariance(X, cov_yy, cov_bb):
     G = check_matrices(cov_bb, (U, U), "cov_bb")
     if np.any(np.abs(G - np.swapaxes(G, -1, -2)) > 1e-9 * max(np.max(np.abs(G)), 1e-300)):
         raise CovarianceError("cov_bb is not symmetric")
+    check_batch(X=(X, 2), cov_yy=(cov_yy, 2), cov_bb=(G, 2))
     M = np.swapaxes(X, -1, -2) @ _solve(cov_yy, X, "cov_yy")
     out = _sym(np.linalg.inv(_sym(M)) + G)
     try:
@@ -475,6 +506,7 @@ def sandwich_covariance(X, cov_assumed, cov_true):
     S = check_covariance(cov_assumed, name="cov_assumed")
     T = check_covariance(cov_true, dim=S.shape[-1], name="cov_true")
     X = _design(X, S.shape[-1])
+    check_batch(X=(X, 2), cov_assumed=(S, 2), cov_true=(T, 2))
     SiX = _solve(S, X, "cov_assumed")
     Xt = np.swapaxes(X, -1, -2)
     G = _solve(Xt @ SiX, np.swapaxes(SiX, -1, -2), "X^T S^-1 X")  # (U, N): estimator matrix
@@ -485,6 +517,7 @@ def optimal_covariance(X, cov_true):
     """Covariance ``(X^T Sigma^-1 X)^-1`` of the estimate with the right covariance, (4.6)."""
     T = check_covariance(cov_true, name="cov_true")
     X = _design(X, T.shape[-1])
+    check_batch(X=(X, 2), cov_true=(T, 2))
     M = np.swapaxes(X, -1, -2) @ _solve(T, X, "cov_true")
     try:
         return _sym(np.linalg.inv(_sym(M)))
@@ -534,6 +567,11 @@ def equal_weight_factor(variances, axis=-1):
         Axis holding the N observations.
     """
     v = _positive(variances, "variances")
+    axis = check_integer(axis, "axis")
+    if v.ndim == 0 or not -v.ndim <= axis < v.ndim:
+        raise ShapeError(f"axis {axis} is out of range for variances of shape {v.shape}")
+    if v.shape[axis] < 1:
+        raise InsufficientDataError("variances: no observations along the axis")
     return np.mean(v, axis=axis) * np.mean(1.0 / v, axis=axis)
 
 
@@ -574,15 +612,18 @@ def gamma_weight_factor_expected(c, n):
     return 1.0 / n + (1.0 - 1.0 / n) * lam if n > 1 else np.ones_like(lam)
 
 
-def _check_points(x, cov):
+def _check_points(x, cov, semidefinite=False):
     """Points (..., K, d) with one covariance (..., K, d, d) each."""
     x = check_finite(x, "x")
     if x.ndim < 2:
         raise ShapeError(f"x must have shape (..., K, d), got {x.shape}")
     K, d = x.shape[-2:]
-    cov = check_covariance(cov, dim=d, name="cov")
+    if K < 1 or d < 1:
+        raise InsufficientDataError(f"x holds no points (shape {x.shape})")
+    cov = check_covariance(cov, dim=d, name="cov", semidefinite=semidefinite)
     if cov.ndim < 3 or cov.shape[-3] != K:
         raise ShapeError(f"cov must have shape (..., {K}, {d}, {d}), got {cov.shape}")
+    check_batch(x=(x, 2), cov=(cov, 3))
     return x, cov
 
 
@@ -602,7 +643,7 @@ def arithmetic_centroid(x, cov):
     centroid : ndarray (..., d)
     cov_centroid : ndarray (..., d, d)
     """
-    x, cov = _check_points(x, cov)
+    x, cov = _check_points(x, cov, semidefinite=True)
     K = x.shape[-2]
     return x.mean(axis=-2), cov.sum(axis=-3) / K**2
 
