@@ -345,3 +345,12 @@ def test_gls_mean_equivariance(seed, n, shift, scale):
 def test_ar1_simulate_needs_generator():
     with pytest.raises(TypeError):
         m.ar1_simulate(np.random.RandomState(0), 10, 3, 0.5, 1.0)
+
+
+def test_mean_weights_negative_weight():
+    # sigma = (1, 2), rho = 0.9: the second observation gets a negative weight (3.19) with X = 1
+    S = np.array([[1.0, 1.8], [1.8, 4.0]])
+    c, var = m.mean_weights(S)
+    np.testing.assert_allclose(c, np.array([2.2, -0.8]) / 1.4, rtol=1e-12)
+    np.testing.assert_allclose(var, (4.0 - 1.8**2) / 1.4, rtol=1e-12)
+    np.testing.assert_allclose(var, c @ S @ c, rtol=1e-12)
