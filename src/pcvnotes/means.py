@@ -10,6 +10,16 @@ the eigenvalue ratio that measures the loss, equal weights for unequal variances
 weights, and the centroid of anisotropically uncertain points.
 
 All functions broadcast over leading batch axes; matrices are ``(..., N, N)``.
+
+Every public function validates its arguments once, at entry: counts must be integers
+(:class:`~pcvnotes.errors.ArgumentTypeError`) and at least one
+(:class:`~pcvnotes.errors.InsufficientDataError`); standard deviations and variances positive,
+bias standard deviations non-negative (:class:`~pcvnotes.errors.InvalidValueError`); a common
+correlation inside ``[-1/(N-1), 1]`` and an AR(1) parameter with ``|a| < 1``
+(:class:`~pcvnotes.errors.CovarianceError`); covariances symmetric positive definite; batch axes
+that broadcast (:class:`~pcvnotes.errors.ShapeError`). A design matrix must have full column
+rank, judged scale-free on its columns scaled to unit length, so the verdict does not depend on
+the units of the parameters (:class:`~pcvnotes.errors.SingularMatrixError`).
 """
 
 import numpy as np
