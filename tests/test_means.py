@@ -7,8 +7,10 @@ from hypothesis import strategies as st
 from scipy import stats as sst
 
 from pcvnotes import (
+    ArgumentTypeError,
     CovarianceError,
     InsufficientDataError,
+    InvalidValueError,
     NonFiniteError,
     ShapeError,
     SingularMatrixError,
@@ -56,13 +58,13 @@ def test_bias_batched():
 
 
 def test_bias_bad_input():
-    with pytest.raises(CovarianceError):
+    with pytest.raises(InvalidValueError):
         m.bias_covariance(3, 0.0, 1.0)
-    with pytest.raises(CovarianceError):
+    with pytest.raises(InvalidValueError):
         m.bias_covariance(3, 1.0, -1.0)
     with pytest.raises(InsufficientDataError):
         m.bias_covariance(0, 1.0, 1.0)
-    with pytest.raises(ShapeError):
+    with pytest.raises(ArgumentTypeError):
         m.bias_covariance(2.5, 1.0, 1.0)
     with pytest.raises(NonFiniteError):
         m.bias_covariance(3, np.nan, 1.0)
@@ -139,7 +141,7 @@ def test_ar1_batched_and_bad_input():
     for bad in (1.0, -1.0, 1.5):
         with pytest.raises(CovarianceError):
             m.ar1_covariance(4, bad, 1.0)
-    with pytest.raises(CovarianceError):
+    with pytest.raises(InvalidValueError):
         m.ar1_gls_variance(4, 0.2, 0.0)
 
 
@@ -260,7 +262,7 @@ def test_equal_weight_factor(v):
 def test_equal_weight_factor_errors_and_axis():
     assert m.equal_weight_factor(np.ones((3, 4))).shape == (3,)
     np.testing.assert_allclose(m.equal_weight_factor([1.0, 4.0]), 2.5 * 0.625)
-    with pytest.raises(CovarianceError):
+    with pytest.raises(InvalidValueError):
         m.equal_weight_factor([1.0, 0.0])
 
 
@@ -343,3 +345,12 @@ def test_gls_mean_equivariance(seed, n, shift, scale):
 def test_ar1_simulate_needs_generator():
     with pytest.raises(TypeError):
         m.ar1_simulate(np.random.RandomState(0), 10, 3, 0.5, 1.0)
+
+
+def test_mean_weights_negative_weight():
+    # sigma = (1, 2), rho = 0.9: the second observation gets a negative weight (3.19) with X = 1
+    S = np.array([[1.0, 1.8], [1.8, 4.0]])
+    c, var = m.mean_weights(S)
+    np.testing.assert_allclose(c, np.array([2.2, -0.8]) / 1.4, rtol=1e-12)
+    np.testing.assert_allclose(var, (4.0 - 1.8**2) / 1.4, rtol=1e-12)
+    np.testing.assert_allclose(var, c @ S @ c, rtol=1e-12)
