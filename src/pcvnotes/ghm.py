@@ -22,12 +22,22 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from .errors import (
+    ArgumentTypeError,
     ConvergenceError,
+    CovarianceError,
     InsufficientDataError,
     ShapeError,
     SingularMatrixError,
 )
-from .validation import check_covariance, check_finite, check_matrices
+from .validation import (
+    check_batch,
+    check_covariance,
+    check_finite,
+    check_integer,
+    check_matrices,
+    check_option,
+    check_positive,
+)
 
 __all__ = [
     "GHMResult",
@@ -141,13 +151,26 @@ def solve_spd(N, rhs=None, name="normal matrix"):
         If N is not positive definite or its condition number (after equilibration with its
         diagonal) exceeds 1e13.
     """
-    N = np.asarray(N, dtype=float)
+    N = check_finite(N, name)
+    if N.ndim < 2 or N.shape[-1] != N.shape[-2]:
+        raise ShapeError(f"{name} must be square, shape (..., U, U), got {N.shape}")
     U = N.shape[-1]
+    if rhs is not None:
+        rhs = check_finite(rhs, "rhs")
+        if rhs.ndim < 1 or (rhs.shape[-1] != U and (rhs.ndim < 2 or rhs.shape[-2] != U)):
+            raise ShapeError(f"rhs must have shape (..., {U}) or (..., {U}, K) to match the "
+                             f"{U}x{U} {name}, got {rhs.shape}")
+        vec = rhs.shape[-1] == U and rhs.ndim == N.ndim - 1
+        check_batch(**{name.split(" ")[0]: (N, 2), "rhs": (rhs, 1 if vec else 2)})
     if U == 0:
         return np.zeros(N.shape if rhs is None else np.shape(rhs))
+    scale = np.max(np.abs(N), axis=(-2, -1), keepdims=True)
+    if np.any(np.abs(N - _mT(N)) > 1e-9 * scale):
+        raise CovarianceError(f"{name} is not symmetric")
     d = np.diagonal(N, axis1=-2, axis2=-1)
-    if not np.all(np.isfinite(N)) or np.any(d <= 0):
-        raise SingularMatrixError(f"{name} is singular (non-positive or non-finite diagonal)")
+    if np.any(d <= 0):
+        raise SingularMatrixError(f"{name} is singular or indefinite (a diagonal element is "
+                                  f"{d.min():.3g} <= 0)")
     s = 1.0 / np.sqrt(d)
     Ns = N * s[..., :, None] * s[..., None, :]
     ev = np.linalg.eigvalsh(Ns)
@@ -158,8 +181,7 @@ def solve_spd(N, rhs=None, name="normal matrix"):
     if rhs is None:
         inv = np.linalg.inv(Ns) * s[..., :, None] * s[..., None, :]
         return 0.5 * (inv + _mT(inv))
-    rhs = np.asarray(rhs, dtype=float)
-    vec = rhs.ndim == N.ndim - 1
+    vec = rhs.ndim == N.ndim - 1 and rhs.shape[-1] == U
     r = rhs[..., None] if vec else rhs
     out = s[..., :, None] * np.linalg.solve(Ns, s[..., :, None] * r)
     return out[..., 0] if vec else out
@@ -185,8 +207,12 @@ def _sigma0(omega, R):
     return np.ones_like(omega) if np.ndim(omega) else 1.0
 
 
-def _check_observations(l, N, b, n_b, cov_ll):
-    """Observations (..., N), constant b (..., n_b) (0 if None), covariance (I if None)."""
+def _check_observations(l, N, b, n_b, cov_ll, **matrices):
+    """Observations (..., N), constant b (..., n_b) (0 if None), covariance (I if None).
+
+    The batch axes of all arrays, including the model ``matrices`` (name -> array), must
+    broadcast against each other.
+    """
     l = check_finite(l, "l")
     if l.ndim < 1 or l.shape[-1] != N:
         raise ShapeError(f"l must have shape (..., {N}) to match the model, got {l.shape}")
@@ -194,6 +220,8 @@ def _check_observations(l, N, b, n_b, cov_ll):
     if b.shape[-1:] != (n_b,):
         raise ShapeError(f"b must have shape (..., {n_b}), got {b.shape}")
     cov_ll = np.eye(N) if cov_ll is None else check_covariance(cov_ll, N, "cov_ll")
+    check_batch(**{k: (v, 2) for k, v in matrices.items()}, l=(l, 1), b=(b, 1),
+                cov_ll=(cov_ll, 2))
     return l, b, cov_ll
 
 
@@ -215,7 +243,12 @@ def weighted_pinv(A, W=None):
     A = check_finite(A, "A")
     if A.ndim < 2 or A.shape[-2] < A.shape[-1]:
         raise ShapeError(f"A must have shape (..., M, N) with M >= N, got {A.shape}")
-    AtW = _mT(A) if W is None else _mT(A) @ check_covariance(W, A.shape[-2], "W")
+    if W is None:
+        AtW = _mT(A)
+    else:
+        W = check_covariance(W, A.shape[-2], "W")
+        check_batch(A=(A, 2), W=(W, 2))
+        AtW = _mT(A) @ W
     return solve_spd(AtW @ A, AtW, name="A^T W A")
 
 
@@ -262,7 +295,7 @@ def linear_gauss_helmert(X, Y, b, l, cov_ll=None):
     G, U = X.shape[-2:]
     Y = check_matrices(Y, (None, G), "Y")
     N = Y.shape[-2]
-    l, b, cov_ll = _check_observations(l, N, b, G, cov_ll)
+    l, b, cov_ll = _check_observations(l, N, b, G, cov_ll, X=X, Y=Y)
     R = G - U
     if R < 0:
         raise InsufficientDataError(f"redundancy R = G - U = {G} - {U} < 0: not enough constraints")
@@ -322,7 +355,7 @@ def gauss_markov(A, l, cov_ll=None, b=None):
     """
     A = check_matrices(A, (None, None), "A")
     N, U = A.shape[-2:]
-    l, b, cov_ll = _check_observations(l, N, b, N, cov_ll)
+    l, b, cov_ll = _check_observations(l, N, b, N, cov_ll, A=A)
     R = N - U
     if R < 0:
         raise InsufficientDataError(f"redundancy R = N - U = {N} - {U} < 0: too few observations")
@@ -383,9 +416,10 @@ def quasi_gauss_markov(X, Y, b, l, cov_ll=None):
     Y = check_matrices(Y, (None, X.shape[-2]), "Y")
     G, U = X.shape[-2:]
     N = Y.shape[-2]
-    l, b, cov_ll = _check_observations(l, N, b, G, cov_ll)
+    l, b, cov_ll = _check_observations(l, N, b, G, cov_ll, X=X, Y=Y)
     n = (_mT(Y) @ l[..., None])[..., 0] + b
     cov_nn = _mT(Y) @ cov_ll @ Y
+    W_nn = solve_spd(cov_nn, name="Sigma_nn = Y^T Sigma_ll Y")
     step1 = gauss_markov(-X, n, cov_nn)
     c = (X @ step1.x[..., None])[..., 0] + b
     step2 = constraints_only(Y, c, l, cov_ll)
@@ -393,7 +427,6 @@ def quasi_gauss_markov(X, Y, b, l, cov_ll=None):
     omega = step2.omega
     # cov_y of the joint model: constraints-only part plus the propagated parameter uncertainty
     SY = cov_ll @ Y
-    W_nn = solve_spd(cov_nn, name="Sigma_nn")
     cov_y = step2.cov_y + SY @ W_nn @ X @ step1.cov_x @ _mT(X) @ W_nn @ _mT(SY)
     return GHMResult(x=step1.x, cov_x=step1.cov_x, sigma0_sq=_sigma0(omega, R), redundancy=R,
                      y=step2.y, v=step2.v, omega=omega, cov_y=cov_y)
@@ -418,7 +451,7 @@ def pinv_gauss_helmert(X, Y, b, l, cov_ll=None):
     G, U = X.shape[-2:]
     Y = check_matrices(Y, (None, G), "Y")
     N = Y.shape[-2]
-    l, b, cov_ll = _check_observations(l, N, b, G, cov_ll)
+    l, b, cov_ll = _check_observations(l, N, b, G, cov_ll, X=X, Y=Y)
     R = G - U
     if R < 0:
         raise InsufficientDataError(f"redundancy R = G - U = {G} - {U} < 0: not enough constraints")
@@ -459,12 +492,14 @@ def _numeric_jac_x(g, update_x, x, y, U, h=1e-6):
     over batch axes), else ``h``.
     """
     scale = np.ones(U)
+    top = np.zeros(U)
     if isinstance(x, np.ndarray) and x.ndim >= 1 and x.shape[-1] == U:
-        scale = np.maximum(1.0, np.abs(x).reshape(-1, U).max(axis=0))
+        top = np.abs(x).reshape(-1, U).max(axis=0)
+        scale = np.maximum(1.0, top)
     cols = []
     for u in range(U):
         e = np.zeros(U)
-        e[u] = h * scale[u]
+        e[u] = (top[u] + h * scale[u]) - top[u]   # a step that is exact at the largest |x_u|
         diff = np.asarray(g(update_x(x, e), y)) - np.asarray(g(update_x(x, -e), y))
         cols.append(diff / (2 * e[u]))
     return np.stack(cols, axis=-1)
@@ -472,11 +507,16 @@ def _numeric_jac_x(g, update_x, x, y, U, h=1e-6):
 
 def _numeric_jac_y(g, update_y, x, y, e_dim, batch_group_shape, h):
     """Central differences of g_i w.r.t. the e corrections of group i, all groups at once."""
+    additive = update_y is _add and np.shape(y) == batch_group_shape + (e_dim,)
     cols = []
     for k in range(e_dim):
         d = np.zeros(batch_group_shape + (e_dim,))
-        d[..., k] = h[..., k] if np.ndim(h) else h
-        step = 2 * (h[..., k] if np.ndim(h) else h)
+        hk = h[..., k] if np.ndim(h) else h
+        if additive:
+            # the step actually taken: y + h rounds to a neighbour of y far from the origin
+            hk = (y[..., k] + hk) - y[..., k]
+        d[..., k] = hk
+        step = 2 * hk
         diff = np.asarray(g(x, update_y(y, d))) - np.asarray(g(x, update_y(y, -d)))
         cols.append(diff / np.asarray(step)[..., None])
     return np.stack(cols, axis=-1)
@@ -596,11 +636,25 @@ def gauss_helmert(g, l, cov_ll, x0, *, jac_x=None, jac_y=None, update_x=None, up
         g, jx, jy = g
         jac_x = jac_x if jac_x is not None else jx
         jac_y = jac_y if jac_y is not None else jy
-    if linearize_at not in ("fitted", "observed"):
-        raise ValueError(f"linearize_at must be 'fitted' or 'observed', got {linearize_at!r}")
+    if not callable(g):
+        raise ArgumentTypeError(f"g must be callable, got {type(g).__name__}")
+    for name, f in (("jac_x", jac_x), ("jac_y", jac_y), ("update_x", update_x),
+                    ("update_y", update_y), ("residual", residual)):
+        if f is not None and not callable(f):
+            raise ArgumentTypeError(f"{name} must be callable or None, got {type(f).__name__}")
+    check_option(linearize_at, ("fitted", "observed"), "linearize_at")
+    tol = check_positive(tol, "tol")
+    maxiter = check_integer(maxiter, "maxiter", minimum=1)
+    if dof_x is not None:
+        dof_x = check_integer(dof_x, "dof_x", minimum=0)
+    if sigma_x is not None:
+        sigma_x = check_positive(sigma_x, "sigma_x")
+    if isinstance(x0, (np.ndarray, list, tuple, int, float, np.number)):
+        x0 = check_finite(x0, "x0")
     l_in = check_finite(l, "l")
     if grouped is None:
         grouped = l_in.ndim >= 2
+    additive_y = update_y is None and residual is None
     ux = update_x or _add
     uy = update_y or _add
     res_fn = residual or _sub
@@ -625,7 +679,12 @@ def gauss_helmert(g, l, cov_ll, x0, *, jac_x=None, jac_y=None, update_x=None, up
         def res_(y, ll):
             return np.asarray(res_fn(y[..., 0, :], ll[..., 0, :]))[..., None, :]
 
-        cov = check_covariance(cov_ll, None, "cov_ll")[..., None, :, :]
+        cov = check_covariance(cov_ll, None, "cov_ll")
+        if additive_y and cov.shape[-1] != l_in.shape[-1]:
+            raise ShapeError(f"cov_ll of size {cov.shape[-1]} does not match l of length "
+                             f"{l_in.shape[-1]} (observations updated additively)")
+        _batch_of_x(x0, l_in.shape[:-1], cov)
+        cov = cov[..., None, :, :]
         y0_ = None if y0 is None else np.asarray(y0, dtype=float)[..., None, :]
         out = _ghm_grouped(g_, jx_, jy_, ux, uy_, res_, l_g, cov, x0, y0_, tol, maxiter, sigma_x,
                            linearize_at, keep_history, dof_x)
@@ -639,8 +698,17 @@ def gauss_helmert(g, l, cov_ll, x0, *, jac_x=None, jac_y=None, update_x=None, up
     if l_in.ndim < 2:
         raise ShapeError(f"grouped l must have shape (..., I, d), got {l_in.shape}")
     I = l_in.shape[-2]
+    if I == 0:
+        raise InsufficientDataError(f"l has no observation groups, shape {l_in.shape}")
     cov = check_covariance(cov_ll, None, "cov_ll")
     e = cov.shape[-1]
+    if additive_y and e not in (l_in.shape[-1], I * l_in.shape[-1]):
+        raise ShapeError(f"cov_ll of size {e} matches neither the {l_in.shape[-1]} observations "
+                         f"of a group nor the {I * l_in.shape[-1]} of all groups (observations "
+                         "updated additively)")
+    if cov.ndim > 2 and not (I > 1 and e > l_in.shape[-1]):
+        check_batch(l=(l_in, 1), cov_ll=(cov, 2))
+    _batch_of_x(x0, l_in.shape[:-2], cov)
     # a covariance larger than one group's observation vector is the dense (..., I e, I e) one
     # (corrections never have more elements than the stored observations of a group)
     if I > 1 and e > l_in.shape[-1]:
@@ -698,6 +766,22 @@ def gauss_helmert(g, l, cov_ll, x0, *, jac_x=None, jac_y=None, update_x=None, up
     return _finish(out, raise_on_failure)
 
 
+def _batch_of_x(x0, batch, cov):
+    """Refuse approximate values whose batch axes do not broadcast against those of l."""
+    if isinstance(x0, np.ndarray) and x0.ndim >= 2:
+        check_batch(l=(np.empty(batch), 0), x0=(x0, 1))
+
+
+def _evaluate_first(g, x, y):
+    """g at the approximate values; a failure there is a mismatch of the inputs and the model."""
+    try:
+        return np.asarray(g(x, y), dtype=float)
+    except (IndexError, ValueError, TypeError) as err:
+        raise ShapeError(f"g could not be evaluated at the approximate values x0 and the "
+                         f"observations ({type(err).__name__}: {err}); check their shapes") \
+            from err
+
+
 def _finish(out, raise_on_failure):
     if raise_on_failure and not np.all(out.converged):
         n_bad = int(np.size(out.converged) - np.count_nonzero(out.converged))
@@ -710,6 +794,33 @@ def _finish(out, raise_on_failure):
     return out
 
 
+def _group_weights(S_gg):
+    """Inverses of the covariances ``Y_i^T Sigma_ll Y_i`` of the constraint groups (..., I, c, c).
+
+    Scale-free refusal of singular groups: a variance of a constraint below ``1 / MAX_CONDITION
+    ** 2`` of the largest one over all groups (a constraint that does not depend on the
+    observations), or an equilibrated group matrix with condition above ``MAX_CONDITION``.
+    """
+    d = np.diagonal(S_gg, axis1=-2, axis2=-1)
+    top = np.max(d, initial=0.0)
+    if not top > 0 or np.any(d <= top / _COND_LIMIT**2):
+        raise SingularMatrixError(
+            "Sigma_gg = Y^T Sigma_ll Y is singular for some group: a constraint does not depend "
+            "on the observations (check jac_y, or the approximate values)")
+    if S_gg.shape[-1] == 1:
+        return 1.0 / S_gg
+    s = 1.0 / np.sqrt(d)
+    try:
+        L = np.linalg.cholesky(S_gg * s[..., :, None] * s[..., None, :])
+    except np.linalg.LinAlgError:
+        L = None
+    if L is None or np.any(np.diagonal(L, axis1=-2, axis2=-1) ** 2 * _COND_LIMIT < 1):
+        raise SingularMatrixError(
+            "Sigma_gg = Y^T Sigma_ll Y is singular for some group: the constraints of the group "
+            "do not depend on the observations independently (check jac_y)")
+    return np.linalg.inv(S_gg)
+
+
 def _ghm_grouped(g, jac_x, jac_y, ux, uy, res_fn, l, cov, x, y0, tol, maxiter, sigma_x,
                  linearize_at, keep_history, dof_x=None):
     """Core iteration on grouped arrays: l (..., I, d), cov broadcastable to (..., I, e, e)."""
@@ -720,8 +831,8 @@ def _ghm_grouped(g, jac_x, jac_y, ux, uy, res_fn, l, cov, x, y0, tol, maxiter, s
     y = l.copy() if y0 is None else np.array(y0, dtype=float)
     fitted = linearize_at == "fitted"
 
-    def evaluate(x, y):
-        gv = np.asarray(g(x, y), dtype=float)
+    def evaluate(x, y, first=False):
+        gv = _evaluate_first(g, x, y) if first else np.asarray(g(x, y), dtype=float)
         if gv.ndim < 2 or gv.shape[-2] != I:
             raise ShapeError(f"g must return shape (..., {I}, c), got {gv.shape}")
         c = gv.shape[-1]
@@ -749,19 +860,13 @@ def _ghm_grouped(g, jac_x, jac_y, ux, uy, res_fn, l, cov, x, y0, tol, maxiter, s
     def normal(gv, A, Bt, va):
         cg = -gv + np.einsum("...ice,...ie->...ic", Bt, va)
         S_gg = Bt @ cov @ _mT(Bt)
-        try:
-            np.linalg.cholesky(S_gg)
-        except np.linalg.LinAlgError:
-            raise SingularMatrixError(
-                "Sigma_gg = Y^T Sigma_ll Y is singular for some group: the constraints do not "
-                "depend on the observations independently (check jac_y)") from None
-        W = np.linalg.inv(S_gg)
+        W = _group_weights(S_gg)
         AtW = _mT(A) @ W                                          # (..., I, U, c)
         Nm = np.sum(AtW @ A, axis=-3)
         m = np.einsum("...iuc,...ic->...u", AtW, cg)
         return cg, W, Nm, m
 
-    gv, A, Bt = evaluate(x, y)
+    gv, A, Bt = evaluate(x, y, first=True)
     c = gv.shape[-1]
     U = A.shape[-1]
     G = I * c
