@@ -25,7 +25,6 @@ from pcvnotes import (
     ShapeError,
     SingularMatrixError,
 )
-from pcvnotes import ghm
 
 SHIFT, SCALES = 1e6, (1e-3, 1e3)
 
