@@ -794,6 +794,18 @@ def _finish(out, raise_on_failure):
     return out
 
 
+def _dot(a, b):
+    """Sum over the last axis of a * b; term by term for short axes (a reduction over an axis
+    of length 2 or 3 costs ten times the products)."""
+    n = a.shape[-1]
+    if n > 4:
+        return np.einsum("...i,...i->...", a, b)
+    out = a[..., 0] * b[..., 0]
+    for j in range(1, n):
+        out += a[..., j] * b[..., j]
+    return out
+
+
 def _group_weights(S_gg):
     """Inverses of the covariances ``Y_i^T Sigma_ll Y_i`` of the constraint groups (..., I, c, c).
 
@@ -857,14 +869,58 @@ def _ghm_grouped(g, jac_x, jac_y, ux, uy, res_fn, l, cov, x, y0, tol, maxiter, s
                             B + (I, c, e), "numeric jac_y")
         return gv, A, Bt
 
+    # a covariance shared by all groups (and batch entries) multiplies as one BLAS product
+    shared = all(n == 1 for n in cov.shape[:-2])
+    cov2 = cov.reshape(e, e) if shared else None
+
+    diag = shared and not np.any(cov2 - np.diag(np.diagonal(cov2)))
+
+    def cov_times(v):
+        """Sigma_ll v for v (..., I, e), group by group (elementwise for a shared covariance:
+        a matrix product with an inner dimension of 2 or 3 does not reach BLAS speed)."""
+        if diag:
+            return v * np.diagonal(cov2)
+        if shared:
+            out = v[..., :1] * cov2[0]
+            for j in range(1, e):
+                out += v[..., j:j + 1] * cov2[j]                     # cov2 is symmetric
+            return out
+        return (cov @ v[..., None])[..., 0]
+
     def normal(gv, A, Bt, va):
-        cg = -gv + np.einsum("...ice,...ie->...ic", Bt, va)
+        """Contradictions, group weights, normal matrix and right-hand side (steps b-c)."""
+        if Bt.shape[-2] == 1:
+            # one constraint per group: the weights are scalars, N one product (..., U, I) (I, U)
+            b, a = Bt[..., 0, :], A[..., 0, :]
+            cg = -gv[..., 0] + _dot(b, va)                            # (..., I)
+            Sb = cov_times(b)                                         # Sigma_ll Y_i
+            w = _group_weights(_dot(b, Sb)[..., None, None])[..., 0, 0]
+            aw = _mT(a * w[..., None])                                # (..., U, I)
+            Nm = aw @ a
+            m = (aw @ cg[..., None])[..., 0]
+            return (cg, w, Sb), Nm, m
+        cg = -gv + (Bt @ va[..., None])[..., 0]
         S_gg = Bt @ cov @ _mT(Bt)
         W = _group_weights(S_gg)
         AtW = _mT(A) @ W                                          # (..., I, U, c)
         Nm = np.sum(AtW @ A, axis=-3)
-        m = np.einsum("...iuc,...ic->...u", AtW, cg)
-        return cg, W, Nm, m
+        m = np.sum((AtW @ cg[..., None])[..., 0], axis=-2)
+        return (cg, W, None), Nm, m
+
+    def fit(lin, A, Bt, dx):
+        """Corrections v = Sigma_ll Y W_gg (c_g - X dx) of the observations (step e)."""
+        cg, W, Sb = lin
+        if Sb is not None:
+            k = W * (cg - (A[..., 0, :] @ dx[..., None])[..., 0])
+            return Sb * k[..., None]
+        k = (W @ (cg - (A @ dx[..., None, :, None])[..., 0])[..., None])[..., 0]
+        return cov_times((_mT(Bt) @ k[..., None])[..., 0])
+
+    def omega_g(lin):
+        cg, W, Sb = lin
+        if Sb is not None:
+            return np.sum(W * cg**2, axis=-1)
+        return np.einsum("...ic,...icd,...id->...", cg, W, cg)
 
     gv, A, Bt = evaluate(x, y, first=True)
     c = gv.shape[-1]
@@ -881,9 +937,9 @@ def _ghm_grouped(g, jac_x, jac_y, ux, uy, res_fn, l, cov, x, y0, tol, maxiter, s
     while it < maxiter:
         va = res_fn(y, l) if fitted else np.zeros(B + (I, e))
         va = _check_out(va, B + (I, e), "residual")
-        cg, W, Nm, m = normal(gv, A, Bt, va)
+        lin, Nm, m = normal(gv, A, Bt, va)
         Ninv = solve_spd(Nm, name="normal matrix N = X^T W_gg X")
-        dx = np.einsum("...uv,...v->...u", Ninv, m)
+        dx = (Ninv @ m[..., None])[..., 0]
         if not np.all(np.isfinite(dx)):
             raise ConvergenceError("non-finite parameter corrections: the iteration diverged")
         x = ux(x, dx)
@@ -891,10 +947,7 @@ def _ghm_grouped(g, jac_x, jac_y, ux, uy, res_fn, l, cov, x, y0, tol, maxiter, s
         sx = np.sqrt(np.diagonal(Ninv, axis1=-2, axis2=-1)) if sigma_x is None else sigma_x
         crit = np.max(np.abs(dx) / sx, axis=-1, initial=0.0)
         if fitted:
-            k = np.einsum("...icd,...id->...ic", W,
-                          cg - np.einsum("...icu,...u->...ic", A, dx))
-            v_new = np.einsum("...ief,...icf,...ic->...ie", cov, Bt, k)
-            dy = v_new - va
+            dy = fit(lin, A, Bt, dx) - va
             y = uy(y, dy)
             crit = np.maximum(crit, np.max(np.abs(dy) / sig_l, axis=(-2, -1)))
         else:
@@ -910,21 +963,17 @@ def _ghm_grouped(g, jac_x, jac_y, ux, uy, res_fn, l, cov, x, y0, tol, maxiter, s
     # --- final estimates and evaluation (Sect. 1.5.2.3) ---------------------------------------
     if not fitted:
         # fit the observations once with the Jacobians at (x_hat, l)
-        cg, W, Nm, m = normal(gv, A, Bt, np.zeros(B + (I, e)))
-        k = np.einsum("...icd,...id->...ic", W, cg)
-        v_lin = np.einsum("...ief,...icf,...ic->...ie", cov, Bt, k)
-        y = uy(l, v_lin)
+        lin, Nm, m = normal(gv, A, Bt, np.zeros(B + (I, e)))
+        y = uy(l, fit(lin, A, Bt, np.zeros(B + (U,))))
         gv_y = np.asarray(g(x, y), dtype=float)
     else:
         gv_y = gv
     v = _check_out(res_fn(y, l), B + (I, e), "residual")
     if fitted:
-        cg, W, Nm, m = normal(gv, A, Bt, v)
+        lin, Nm, m = normal(gv, A, Bt, v)
     cov_x = solve_spd(Nm, name="normal matrix N = X^T W_gg X")
-    omega = np.sum(_quad(v, cov if cov.ndim == 2 else np.broadcast_to(cov, B + (I, e, e))),
-                   axis=-1)
-    omega_g = np.einsum("...ic,...icd,...id->...", cg, W, cg)
+    omega = np.sum(_quad(v, cov2 if shared else np.broadcast_to(cov, B + (I, e, e))), axis=-1)
     return GHMResult(x=x, cov_x=cov_x, sigma0_sq=_sigma0(omega, R), redundancy=R, y=y, v=v,
                      omega=omega, iterations=it, converged=converged if B else bool(converged),
-                     omega_g=omega_g, constraint_residual=np.max(np.abs(gv_y), axis=(-2, -1)),
+                     omega_g=omega_g(lin), constraint_residual=np.max(np.abs(gv_y), axis=(-2, -1)),
                      history=history)
