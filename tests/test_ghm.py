@@ -324,6 +324,33 @@ def test_ghm_linear_model_one_step():
     np.testing.assert_allclose(res2.x, ref.x, atol=1e-8)
 
 
+def test_ghm_grouped_linear_model_first_step_is_the_solution():
+    """One linear constraint per group (the fast path): the first step solves the linear model."""
+    rng = np.random.default_rng(23)
+    I, U = 9, 2
+    Xg = rng.standard_normal((I, U))                  # X_i, one row per group
+    Bg = rng.standard_normal((I, 2))                  # Y_i^T, one row per group
+    bg = rng.standard_normal(I)
+    cov = random_spd(rng, 2)
+    L = rng.standard_normal((I, 2))
+
+    def g(x, y):
+        return ((Xg @ x[..., None])[..., 0] + np.sum(Bg * y, -1) + bg)[..., None]
+
+    res = gauss_helmert(g, L, cov, np.zeros(U), jac_x=lambda x, y: Xg[:, None, :],
+                        jac_y=lambda x, y: Bg[:, None, :], keep_history=True)
+    Y = np.zeros((2 * I, I))
+    for i in range(I):
+        Y[2 * i:2 * i + 2, i] = Bg[i]
+    ref = linear_gauss_helmert(Xg, Y, bg, L.ravel(), np.kron(np.eye(I), cov))
+    first = res.history[0]
+    np.testing.assert_allclose(first["x"], ref.x, atol=1e-12)
+    np.testing.assert_allclose(first["y"].ravel(), ref.y, atol=1e-12)
+    assert res.iterations <= 2
+    np.testing.assert_allclose(res.cov_x, ref.cov_x, rtol=1e-10)
+    np.testing.assert_allclose(res.sigma0_sq, ref.sigma0_sq, rtol=1e-10)
+
+
 def test_ghm_circle_variants_agree():
     rng = np.random.default_rng(21)
     _, L, cov = circle_data(rng)
