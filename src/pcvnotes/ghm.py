@@ -767,9 +767,23 @@ def gauss_helmert(g, l, cov_ll, x0, *, jac_x=None, jac_y=None, update_x=None, up
 
 
 def _batch_of_x(x0, batch, cov):
-    """Refuse approximate values whose batch axes do not broadcast against those of l."""
-    if isinstance(x0, np.ndarray) and x0.ndim >= 2:
+    """Refuse approximate values whose batch axes do not broadcast against those of l.
+
+    ``x0`` is a vector (..., U) or a matrix representation (..., m, n) such as a rotation; it
+    is refused only if neither reading of its batch axes broadcasts.
+    """
+    if not isinstance(x0, np.ndarray) or x0.ndim < 2:
+        return
+    if not (_broadcasts(batch, x0.shape[:-1]) or _broadcasts(batch, x0.shape[:-2])):
         check_batch(l=(np.empty(batch), 0), x0=(x0, 1))
+
+
+def _broadcasts(a, b):
+    try:
+        np.broadcast_shapes(a, b)
+    except ValueError:
+        return False
+    return True
 
 
 def _evaluate_first(g, x, y):
