@@ -8,8 +8,9 @@ its analytic Jacobian. With isotropic errors both minimize the same sum of squar
 distances, so they must find the same estimate. The peer runs twice: with its default tolerances
 (it stops after 3 Jacobians, 2e-8 to 1e-7 sigma short of the minimum) and with all tolerances at
 1e-15. Each result is checked: the Gauss-Newton step of the geometric problem at the estimate
-(the distance to the minimum) must be below 1e-8 sigma for pcvnotes and the tight peer, and the
-estimates must agree to 1e-6 sigma. Iterations and Jacobian evaluations go into ``extra_info``.
+(the distance to the minimum) must be below 1e-8 sigma for pcvnotes (it is recorded for the
+peers: at 1e6 points even the tight peer stops about 6e-8 sigma short), and the estimates must
+agree to 1e-6 sigma. Iterations and Jacobian evaluations go into ``extra_info``.
 Nothing here asserts on time.
 """
 
@@ -36,9 +37,8 @@ def circle_g(x, y):
 
 
 def circle_jx(x, y):
-    d = y - x[..., None, :2]
-    out = np.empty(d.shape[:-1] + (1, 3))
-    out[..., 0, :2] = -2 * d
+    out = np.empty(y.shape[:-1] + (1, 3))
+    np.multiply(x[..., None, :2] - y, 2.0, out=out[..., 0, :2])
     out[..., 0, 2] = -2 * x[..., None, 2]
     return out
 
@@ -113,6 +113,6 @@ def test_compare(benchmark, n, role, reference):
     sig = SIGMA * np.sqrt(np.diag(np.linalg.inv((lambda J: J.T @ J)(_residual(L)[1](x)))))
     benchmark.extra_info["difference to pcvnotes [sigma]"] = float(
         np.abs(x - reference[n]).max() / sig.min())
-    if role == "pcvnotes" or PEERS[role]:
-        assert step < 1e-8, step
+    if role == "pcvnotes":
+        assert step < 1e-8, step        # the peer's own stopping is its business: recorded only
     np.testing.assert_array_less(np.abs(x - reference[n]) / sig, 1e-6)

@@ -529,7 +529,8 @@ def _check_out(a, shape, what):
             a = np.broadcast_to(a, shape)
         except ValueError:
             raise ShapeError(f"{what} returned shape {a.shape}, expected {shape}") from None
-    if not np.all(np.isfinite(a)):
+    # one sum is finite unless an entry is NaN or inf (or the sum overflows): a cheap first test
+    if not np.isfinite(np.sum(a)) and not np.all(np.isfinite(a)):
         raise ConvergenceError(f"{what} returned NaN or inf (the iteration diverged, or the "
                                "approximate values are outside the domain of the model)")
     return a
@@ -963,7 +964,11 @@ def _ghm_grouped(g, jac_x, jac_y, ux, uy, res_fn, l, cov, x, y0, tol, maxiter, s
         if fitted:
             dy = fit(lin, A, Bt, dx) - va
             y = uy(y, dy)
-            crit = np.maximum(crit, np.max(np.abs(dy) / sig_l, axis=(-2, -1)))
+            if sig_l.ndim == 2 and sig_l.shape[0] == 1:       # one sigma per coordinate
+                crit_y = np.max(np.max(np.abs(dy), axis=-2) / sig_l[0], axis=-1)
+            else:
+                crit_y = np.max(np.abs(dy) / sig_l, axis=(-2, -1))
+            crit = np.maximum(crit, crit_y)
         else:
             dy = np.zeros(B + (I, e))
         if keep_history:
