@@ -651,3 +651,24 @@ def test_benchmark_ghm_circle_loop(benchmark, circle_batch):
 
     res = benchmark.pedantic(loop, rounds=1, iterations=1)
     assert len(res) == K_BENCH
+
+
+@pytest.mark.parametrize("c", [2, 3])
+def test_group_weights_small_groups(c):
+    """The elementwise inverse of 2x2 / 3x3 group covariances equals LAPACK's, in any units,
+    and refuses a singular group whatever its scale."""
+    from pcvnotes.ghm import _group_weights
+
+    rng = np.random.default_rng(c)
+    A = rng.standard_normal((200, c, c))
+    D = np.array([1e-6, 1.0, 1e6])[:c]
+    S = (A @ np.swapaxes(A, -1, -2) + 0.1 * np.eye(c)) * D[:, None] * D
+    W = _group_weights(S)
+    ref = np.linalg.inv(S)
+    err = np.abs(W - ref).max((-2, -1)) / np.abs(ref).max((-2, -1))
+    assert err.max() < 1e-11
+    bad = S.copy()
+    v = rng.standard_normal(c) * D
+    bad[3] = np.outer(v, v) * (1 + 1e-15 * np.eye(c))             # rank one, in mixed units
+    with pytest.raises(SingularMatrixError):
+        _group_weights(bad)

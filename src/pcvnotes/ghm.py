@@ -837,6 +837,8 @@ def _group_weights(S_gg):
     if S_gg.shape[-1] == 1:
         return 1.0 / S_gg
     s = 1.0 / np.sqrt(d)
+    if S_gg.shape[-1] in (2, 3):
+        return _small_spd_inverse(S_gg, s)
     try:
         L = np.linalg.cholesky(S_gg * s[..., :, None] * s[..., None, :])
     except np.linalg.LinAlgError:
@@ -846,6 +848,38 @@ def _group_weights(S_gg):
             "Sigma_gg = Y^T Sigma_ll Y is singular for some group: the constraints of the group "
             "do not depend on the observations independently (check jac_y)")
     return np.linalg.inv(S_gg)
+
+
+def _small_spd_inverse(S, s):
+    """Inverses of 2x2 or 3x3 SPD matrices (..., c, c) elementwise (no LAPACK call per matrix).
+
+    ``s = diag(S)^-1/2``. The equilibrated matrix ``C = D S D`` must have Cholesky pivots (the
+    ratios of its leading principal minors) above ``1 / MAX_CONDITION``, the same criterion as
+    the batched Cholesky test; its inverse is the adjugate over the determinant, and
+    ``S^-1 = D C^-1 D``.
+    """
+    c = S.shape[-1]
+    C = S * s[..., :, None] * s[..., None, :]
+    if c == 2:
+        r = C[..., 0, 1]
+        det = 1.0 - r * r
+        pivots = det
+        adj = np.stack([np.stack([np.ones_like(r), -r], -1),
+                        np.stack([-r, np.ones_like(r)], -1)], -2)
+    else:
+        a, b, e = C[..., 0, 1], C[..., 0, 2], C[..., 1, 2]
+        p2 = 1.0 - a * a
+        det = 1.0 + 2.0 * a * b * e - a * a - b * b - e * e
+        with np.errstate(divide="ignore", invalid="ignore"):
+            pivots = np.minimum(p2, det / np.where(p2 > 0, p2, 1.0))
+        adj = np.stack([np.stack([1.0 - e * e, b * e - a, a * e - b], -1),
+                        np.stack([b * e - a, 1.0 - b * b, a * b - e], -1),
+                        np.stack([a * e - b, a * b - e, p2], -1)], -2)
+    if np.any(~(pivots * _COND_LIMIT >= 1)):
+        raise SingularMatrixError(
+            "Sigma_gg = Y^T Sigma_ll Y is singular for some group: the constraints of the group "
+            "do not depend on the observations independently (check jac_y)")
+    return adj / det[..., None, None] * s[..., :, None] * s[..., None, :]
 
 
 def _ghm_grouped(g, jac_x, jac_y, ux, uy, res_fn, l, cov, x, y0, tol, maxiter, sigma_x,
