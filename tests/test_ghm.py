@@ -308,6 +308,38 @@ def circle_data(rng, I=20, s=0.05, K=None):
     return P, P + s * rng.standard_normal(shape), s**2 * np.eye(2)
 
 
+@pytest.mark.parametrize("s", [1e-6, 1e-8, 1e-11])
+def test_ghm_numeric_jacobians_converge_at_small_noise(s):
+    """Far below |y|, a step of a fraction of sigma drowns the differences in rounding and the
+    corrections cannot fall below the rounding of the data: numeric Jacobians must converge like
+    analytic ones, and both stop at the rounding floor (issue: no convergence for s <= 1e-5)."""
+    rng = np.random.default_rng(31)
+    _, l, cov = circle_data(rng, I=40, s=s)
+    x0 = np.array([1.02, 1.97, 3.03])
+    num = gauss_helmert(circle_g, l, cov, x0)
+    ana = gauss_helmert(circle_g, l, cov, x0, jac_x=circle_jx, jac_y=circle_jy)
+    assert num.converged and ana.converged and num.iterations <= ana.iterations + 1
+    sx = np.sqrt(np.diag(ana.cov_x))
+    # both agree to the rounding floor 64 eps |l| / sigma (in units of sigma)
+    floor = 64 * np.finfo(float).eps * np.abs(l).max() / s
+    assert np.max(np.abs(num.x - ana.x) / sx) < max(1e-6, floor)
+
+
+def test_ghm_nan_during_iteration_keeps_the_last_finite_iterate():
+    rng = np.random.default_rng(32)
+    _, l, cov = circle_data(rng, I=30, s=0.01)
+
+    def g(x, y):     # undefined once the radius estimate falls below 3.02
+        return np.where(x[..., None, None, 2] < 3.02, np.nan, circle_g(x, y))
+
+    with pytest.raises(ConvergenceError) as info:
+        gauss_helmert(g, l, cov, np.array([1.0, 2.0, 3.5]))
+    last = info.value.result
+    assert last is not None and not last.converged and last.x[2] >= 3.02
+    assert np.all(np.isfinite(last.x)) and np.all(np.isfinite(last.cov_x))
+    assert np.isclose(last.constraint_residual, np.abs(circle_g(last.x, last.y)).max())
+
+
 def test_ghm_linear_model_one_step():
     rng = np.random.default_rng(20)
     X, Y, b, l, cov = random_linear_ghm(rng)

@@ -52,6 +52,7 @@ __all__ = [
 ]
 
 _COND_LIMIT = 1e13
+_CBRT_EPS = np.finfo(float).eps ** (1 / 3)
 
 
 @dataclass
@@ -556,6 +557,9 @@ def gauss_helmert(g, l, cov_ll, x0, *, jac_x=None, jac_y=None, update_x=None, up
     (f) ``y^a := u_y(y^a, dy)`` (1.104),
 
     until ``max_u |dx_u| / sigma_u < tol`` and ``max_n |dy_n| / sigma_ln < tol`` (or ``maxiter``).
+    Where the observations are far larger than their standard deviations, corrections cannot
+    fall below the rounding of the data: the threshold is then raised to the rounding floor
+    ``64 eps max|l| / min sigma_l`` of each problem (additive observations only).
     Then ``cov_x = N^{-1}`` at the estimate (the Cramér-Rao bound (1.136)), ``sigma0_sq =
     Omega / (G - U)`` (1.135).
 
@@ -809,6 +813,16 @@ def _finish(out, raise_on_failure):
     return out
 
 
+def _last_iterate(last, l, cov, cov2, shared, B, I, e, R, it, res_fn, omega_g):
+    """The last iterate at which the model was finite, as an unconverged GHMResult."""
+    x, y, v, gv, lin, Ninv = last
+    omega = np.sum(_quad(v, cov2 if shared else np.broadcast_to(cov, B + (I, e, e))), axis=-1)
+    return GHMResult(x=x, cov_x=Ninv, sigma0_sq=_sigma0(omega, R), redundancy=R, y=y, v=v,
+                     omega=omega, iterations=it, converged=np.zeros(B, dtype=bool) if B else False,
+                     omega_g=omega_g(lin), constraint_residual=np.max(np.abs(gv), axis=(-2, -1)),
+                     history=[])
+
+
 def _dot(a, b):
     """Sum over the last axis of a * b; term by term for short axes (a reduction over an axis
     of length 2 or 3 costs ten times the products)."""
@@ -913,10 +927,19 @@ def _ghm_grouped(g, jac_x, jac_y, ux, uy, res_fn, l, cov, x, y0, tol, maxiter, s
         if jac_y is not None:
             Bt = _check_out(jac_y(x, y), B + (I, c, e), "jac_y")
         else:
-            Bt = _check_out(_numeric_jac_y(g, uy, x, y, e, B + (I,),
-                                           1e-4 * np.broadcast_to(sig_l, B + (I, e))),
+            Bt = _check_out(_numeric_jac_y(g, uy, x, y, e, B + (I,), y_step(y)),
                             B + (I, c, e), "numeric jac_y")
         return gv, A, Bt
+
+    def y_step(y):
+        """Central-difference steps for the observations: eps^(1/3) of their magnitude balances
+        truncation against the rounding of g (a step of a fraction of sigma drowns the
+        difference in rounding once sigma is far below |y|); a multiple of sigma where the
+        observations are updated other than by addition (|y| then has no meaning)."""
+        sig = np.broadcast_to(sig_l, B + (I, e))
+        if uy is _add and np.shape(y) == B + (I, e):
+            return _CBRT_EPS * np.maximum(np.abs(y), sig)
+        return 1e-4 * sig
 
     # a covariance shared by all groups (and batch entries) multiplies as one BLAS product
     shared = all(n == 1 for n in cov.shape[:-2])
@@ -981,6 +1004,12 @@ def _ghm_grouped(g, jac_x, jac_y, ux, uy, res_fn, l, cov, x, y0, tol, maxiter, s
                                     "constraints (Algorithm 1, line 2)")
     history = []
     converged = np.zeros(B, dtype=bool)
+    # corrections in units of sigma cannot fall below the rounding of the observations
+    threshold = tol
+    if uy is _add:
+        floor = (64 * np.finfo(float).eps * np.max(np.abs(l), axis=(-2, -1))
+                 / np.min(np.broadcast_to(sig_l, B + (I, e)), axis=(-2, -1)))
+        threshold = np.maximum(tol, floor)
     it = 0
     dx = np.zeros(B + (U,))
     while it < maxiter:
@@ -989,6 +1018,7 @@ def _ghm_grouped(g, jac_x, jac_y, ux, uy, res_fn, l, cov, x, y0, tol, maxiter, s
         lin, Nm, m = normal(gv, A, Bt, va)
         Ninv = solve_spd(Nm, name="normal matrix N = X^T W_gg X")
         dx = (Ninv @ m[..., None])[..., 0]
+        last = (x, y, va, gv, lin, Ninv)
         if not np.all(np.isfinite(dx)):
             raise ConvergenceError("non-finite parameter corrections: the iteration diverged")
         x = ux(x, dx)
@@ -1008,8 +1038,13 @@ def _ghm_grouped(g, jac_x, jac_y, ux, uy, res_fn, l, cov, x, y0, tol, maxiter, s
         if keep_history:
             history.append({"dx": np.copy(dx), "dy": np.copy(dy),
                             "x": x.copy() if hasattr(x, "copy") else x, "y": np.copy(y)})
-        converged = np.asarray(crit < tol)
-        gv, A, Bt = evaluate(x, y)
+        converged = np.asarray(crit < threshold)
+        try:
+            gv, A, Bt = evaluate(x, y)
+        except ConvergenceError as err:
+            raise ConvergenceError(f"{err}, at iteration {it}; .result holds the iterate before",
+                                   result=_last_iterate(last, l, cov, cov2, shared, B, I, e, R,
+                                                        it - 1, res_fn, omega_g)) from None
         if np.all(converged):
             break
 
