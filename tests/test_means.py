@@ -279,6 +279,18 @@ def test_gamma_parameters_and_factor():
     np.testing.assert_allclose(m.gamma_weight_factor_expected(0.5, 1), 1.0)
 
 
+def test_inverse_gamma_moments():
+    alpha = np.array([0.8, 1.0, 1.5, 2.0, 2.5, 4.0, 9.0])
+    mean, var = m.inverse_gamma_moments(alpha, 1.3)
+    ig = sst.invgamma(alpha, scale=1.3)
+    np.testing.assert_allclose(mean[2:], ig.mean()[2:], rtol=1e-12)
+    np.testing.assert_allclose(var[4:], ig.var()[4:], rtol=1e-12)
+    np.testing.assert_allclose([mean[5], var[5]], [1.3 / 3, 1.3**2 / 18], rtol=1e-12)
+    assert np.all(np.isinf(mean[:2])) and np.all(np.isinf(var[:4]))     # alpha <= 1, <= 2
+    # the variance range: printed (4.25) is negative for 1 < alpha < 2, the true one infinite
+    assert 1.3**2 / ((1.5 - 1) ** 2 * (1.5 - 2)) < 0 and np.isinf(var[2])
+
+
 def test_gamma_factor_expected_by_simulation():
     rng = np.random.default_rng(11)
     c, n, K = 0.4, 5, 200_000

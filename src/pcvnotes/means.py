@@ -64,6 +64,7 @@ __all__ = [
     "hat_matrix",
     "equal_weight_factor",
     "gamma_weight_parameters",
+    "inverse_gamma_moments",
     "gamma_weight_factor",
     "gamma_weight_factor_expected",
     "arithmetic_centroid",
@@ -596,6 +597,32 @@ def gamma_weight_parameters(mu_w, sigma_w):
     mu = _positive(mu_w, "mu_w")
     s = _positive(sigma_w, "sigma_w")
     return mu**2 / s**2, mu / s**2
+
+
+def inverse_gamma_moments(alpha, beta):
+    """Mean and variance of the variance ``1/w`` for Gamma weights ``w``, (4.24)-(4.25) corrected.
+
+    With ``w ~ Gamma(alpha, rate beta)``, ``1/w ~ invGamma(alpha, scale beta)`` has the mean
+    ``beta / (alpha - 1)`` for ``alpha > 1`` and the variance
+    ``beta^2 / ((alpha - 1)^2 (alpha - 2))`` for ``alpha > 2``. Outside these ranges the moment
+    is infinite and ``inf`` is returned (the note attaches only ``alpha > 1`` to both; its variance
+    formula is negative for ``1 < alpha < 2``). ``scipy.stats.invgamma(alpha, scale=beta)`` gives
+    the same numbers.
+
+    Returns
+    -------
+    mean, variance : ndarray
+        Broadcast over ``alpha`` and ``beta``.
+    """
+    a = _positive(alpha, "alpha")
+    b = _positive(beta, "beta")
+    try:
+        a, b = np.broadcast_arrays(a, b)
+    except ValueError:
+        raise ShapeError(f"alpha {a.shape} and beta {b.shape} do not broadcast") from None
+    mean = np.where(a > 1, b / np.where(a > 1, a - 1, 1.0), np.inf)
+    var = np.where(a > 2, b**2 / np.where(a > 2, (a - 1) ** 2 * (a - 2), 1.0), np.inf)
+    return mean, var
 
 
 def gamma_weight_factor(c):

@@ -151,6 +151,18 @@ def _equal_weight_invariance(fn):
         _close(fn(s**2 * v), ref, 1e-12, "equal-weight factor")
 
 
+def _inverse_gamma_invariance(fn):
+    """Weights in other units (w' = s w, so beta' = s beta): the mean of 1/w scales by 1/s, its
+    variance by 1/s^2; the shape alpha, which decides finiteness, is unit-free."""
+    alpha = np.array([1.5, 2.5, 4.0])
+    mean, var = fn(alpha, 1.3)
+    for s in SCALES:
+        m1, v1 = fn(alpha, 1.3 / s)
+        _close(m1 * s, mean, 1e-12, "mean of 1/w")
+        _close(v1[1:] * s**2, var[1:], 1e-12, "variance of 1/w")
+        assert np.isinf(v1[0])
+
+
 def _gamma_parameters_invariance(fn):
     """Weights in other units (w' = s w): the shape stays, the rate scales by 1/s."""
     alpha, beta = fn(2.0, 0.5)
@@ -305,6 +317,12 @@ CONTRACTS = {
     "gamma_weight_parameters": Contract(lambda: {"mu_w": 2.0, "sigma_w": 0.5},
                                         {"mu_w": "positive", "sigma_w": "positive"},
                                         invariance=_gamma_parameters_invariance),
+    "inverse_gamma_moments": Contract(
+        lambda: {"alpha": np.array([2.5, 4.0]), "beta": 1.3},       # finite moments
+        {"alpha": "positive", "beta": "positive"},
+        bad=[("alpha and beta do not broadcast",
+              {"beta": np.array([1.0, 2.0, 3.0])}, ShapeError)],
+        invariance=_inverse_gamma_invariance),
     "gamma_weight_factor": Contract(lambda: {"c": np.array([0.0, 0.5])}, {"c": "nonneg"}),
     "gamma_weight_factor_expected": Contract(lambda: {"c": 0.5, "n": 4},
                                              {"c": "nonneg", "n": "count"}),
