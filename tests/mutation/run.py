@@ -32,7 +32,7 @@ import tempfile
 import time
 import tomllib
 import xml.etree.ElementTree as ET
-from concurrent.futures import ThreadPoolExecutor
+from concurrent.futures import ThreadPoolExecutor, as_completed
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[2]
@@ -115,6 +115,16 @@ def previous_killers(report):
     return {r["id"]: r["killed_by"] for r in data.get("mutants", []) if r.get("killed_by")}
 
 
+def previous_seconds(report):
+    """Time each mutant took in the last run: the slowest start first, so that two workers
+    finish together instead of one waiting on a long mutant drawn last."""
+    try:
+        data = json.loads(Path(report).read_text())
+    except (OSError, ValueError):
+        return {}
+    return {r["id"]: r.get("seconds", 0.0) for r in data.get("mutants", [])}
+
+
 def mutate_and_run(m, slots, hint=None):
     text, offset, line = locate(m)
     # a fixed folder per worker, and the package copied with its time stamps and __pycache__:
@@ -143,7 +153,7 @@ def _mutate_in(work, m, text, offset, line, hint):
     return {"id": m["id"], "module": m["module"], "file": m["file"], "line": line,
             "kind": m["kind"], "what": m["what"], "find": m["find"], "replace": m["replace"],
             "tests": m["tests"], "killed": killed, "outcome": outcome,
-            "killed_by": killer if killed else None}, log, seconds
+            "killed_by": killer if killed else None, "seconds": round(seconds, 1)}, log, seconds
 
 
 def main():
@@ -184,16 +194,21 @@ def main():
             slots.put(Path(scratch) / f"worker-{k}")
         with ThreadPoolExecutor(max_workers=args.jobs) as pool:
             hints = previous_killers(args.report)
-            futures = [pool.submit(mutate_and_run, m, slots, hints.get(m["id"]))
-                       for m in selected]
-            for fut in futures:
+            took = previous_seconds(args.report)
+            order = sorted(range(len(selected)), key=lambda i: -took.get(selected[i]["id"], 1e9))
+            futures = {pool.submit(mutate_and_run, selected[i], slots,
+                                   hints.get(selected[i]["id"])): i for i in order}
+            for fut in as_completed(futures):
                 res, log, seconds = fut.result()
+                res["order"] = futures[fut]
                 (log_dir / f"{res['id']}.log").write_text(log)
                 status = f"killed by {res['killed_by']}" if res["killed"] else "SURVIVED"
                 if res["killed"] and res["outcome"] != "failed":
                     status = f"killed ({res['outcome']})"
                 print(f"{res['id']:40s} {status}  [{seconds:.1f} s]", flush=True)
                 results.append(res)
+    results = [{k: v for k, v in r.items() if k != "order"}
+               for r in sorted(results, key=lambda r: r["order"])]   # as declared
     survivors = [r["id"] for r in results if not r["killed"]]
     per_module = {}
     for r in results:
