@@ -69,8 +69,9 @@ def test_dlt_five_views_pycolmap(benchmark, five_views):
     cams = [np.ascontiguousarray(p) for p in P]
 
     def loop():
+        # pycolmap returns a 3-vector ((3,) or (3, 1) depending on the release)
         return np.array([pycolmap.triangulate_multi_view_point(cams, x[i])
-                         for i in range(len(x))])[..., 0]
+                         for i in range(len(x))]).reshape(len(x), 3)
 
     out = benchmark.pedantic(loop, rounds=2, iterations=1)
     assert np.median(np.abs(out - tr.triangulate_dlt(P, x))) < 1e-2
