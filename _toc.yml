@@ -36,6 +36,10 @@ parts:
     numbered: true
     chapters:
       - file: notes/07_tracking_probes/tracking_probes
+  - caption: Real data
+    numbered: true
+    chapters:
+      - file: notes/08_real_data/real_data
   - caption: Package reference
     chapters:
       - file: book/api/index
@@ -54,6 +58,7 @@ parts:
           - file: book/api/planes
           - file: book/api/triangulation
           - file: book/api/probes
+          - file: book/api/reconstruction
   - caption: Back matter
     chapters:
       - file: book/errata

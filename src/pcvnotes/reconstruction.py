@@ -53,10 +53,13 @@ __all__ = [
     "project",
     "reprojection_residuals",
     "observation_directions",
+    "pixel_directions",
     "direction_sigmas",
     "track_lengths",
     "tracks_of_length",
     "gtsam_cameras",
+    "BundleResult",
+    "gtsam_bundle_adjust",
 ]
 
 #: ``diag(1, -1, -1)``: turns a camera frame looking down -z with y up into the book's.
@@ -508,10 +511,27 @@ def observation_directions(rec):
     projection centres ``Z[camera]``.
     """
     rec = _rec(rec)
-    p = _normalized(rec)
-    v = np.concatenate([p, np.ones((len(p), 1))], axis=1)
-    d = np.einsum("mji,mj->mi", rec.R[rec.camera], v)
-    return d / np.linalg.norm(d, axis=1, keepdims=True)
+    return _directions(rec, _normalized(rec))
+
+
+def pixel_directions(rec, xy):
+    """Scene directions of image points ``xy (..., M, 2)`` given for every observation.
+
+    The observations' cameras and calibrations are the reconstruction's; ``xy`` replaces the
+    observed points (e.g. simulated ones, with leading sample axes). Returns ``(..., M, 3)``.
+    """
+    rec = _rec(rec)
+    xy = check_vectors(xy, 2, "xy")
+    if xy.ndim < 2 or xy.shape[-2] != rec.n_observations:
+        raise ShapeError(f"xy must have shape (..., {rec.n_observations}, 2), got {xy.shape}")
+    c = rec.camera
+    return _directions(rec, undistort(xy / rec.focal[c, None], rec.k1[c], rec.k2[c]))
+
+
+def _directions(rec, p):
+    v = np.concatenate([p, np.ones(p.shape[:-1] + (1,))], axis=-1)
+    d = np.einsum("mji,...mj->...mi", rec.R[rec.camera], v)
+    return d / np.linalg.norm(d, axis=-1, keepdims=True)
 
 
 def direction_sigmas(rec, sigma_px=1.0):
@@ -579,3 +599,214 @@ def gtsam_cameras(rec):
         gtsam.Pose3(gtsam.Rot3(rec.R[c].T), rec.Z[c]),
         gtsam.Cal3Bundler(rec.focal[c], rec.k1[c], rec.k2[c], 0.0, 0.0))
         for c in range(rec.n_cameras)]
+
+
+# ----------------------------------------------------------------------------------------------
+# bundle adjustment with GTSAM
+
+
+@dataclass(frozen=True)
+class BundleResult:
+    """A bundle adjustment by :func:`gtsam_bundle_adjust`.
+
+    Attributes
+    ----------
+    rec : Reconstruction
+        The adjusted cameras and points (observations as given, the rejected ones included).
+    used : ndarray (M,) of bool
+        The observations that entered the adjustment.
+    residuals : ndarray (M, 2)
+        Observed minus projected image points [pixels] at the solution (all observations).
+    redundancy_numbers : ndarray (M, 2)
+        Diagonal of ``I - A (A^T A)^{-1} A^T`` for each coordinate of the used observations
+        (NaN for the others): the share of an error that shows in its own residual.
+    sigma0 : float
+        ``sqrt(Omega / r)`` in units of ``sigma_px``: the estimated standard deviation of an
+        image coordinate is ``sigma0 * sigma_px``.
+    redundancy : int
+        ``r = 2 M_used - u + d`` (``d`` the datum defect the gauge removes).
+    marginals : gtsam.Marginals
+    keys : dict
+        ``"pose"``, ``"point"``, ``"calibration"``: lists of the GTSAM keys.
+    """
+
+    rec: Reconstruction
+    used: np.ndarray
+    residuals: np.ndarray
+    redundancy_numbers: np.ndarray
+    sigma0: float
+    redundancy: int
+    marginals: object
+    keys: dict
+
+    def point_covariance(self, j):
+        """Marginal covariance (3, 3) of point ``j`` (scene coordinates)."""
+        return self.marginals.marginalCovariance(self.keys["point"][j])
+
+    def joint_covariance(self, keys):
+        """Joint marginal covariance of the given GTSAM keys, as one dense matrix."""
+        import gtsam
+        kv = gtsam.KeyVector()
+        for k in keys:
+            kv.append(k)
+        return self.marginals.jointMarginalCovariance(kv).fullMatrix()
+
+
+_TIGHT = 1e-9
+
+
+def gtsam_bundle_adjust(rec, sigma_px=1.0, calibration="fixed", cameras="free", used=None,
+                        maxiter=100):
+    """Bundle adjustment of a reconstruction with GTSAM, its precision and its residuals.
+
+    Every used observation is a ``GeneralSFMFactor2Cal3Bundler`` (pose, point, calibration
+    ``f, k1, k2``) with isotropic noise ``sigma_px``; Levenberg-Marquardt starts from the
+    reconstruction's values.
+
+    ``calibration="fixed"`` holds the calibrations at their values (pre-calibration), ``"free"``
+    estimates them too (self-calibration). ``cameras="free"`` fixes the gauge as note 5 does, with
+    the least number of constraints: the pose of camera 0 (6) and the distance of camera 1 from
+    it (1); ``cameras="fixed"`` holds all poses (the points are then triangulated from given
+    cameras, independently of each other). Held values are priors of standard deviation 1e-9
+    (times the size of the scene for translations), so that ``gtsam.Marginals`` can factor the
+    information matrix; they do not change the redundancy.
+
+    Parameters
+    ----------
+    rec : Reconstruction
+    sigma_px : float
+        Standard deviation of an image coordinate assumed in the weights [pixels].
+    calibration, cameras : {"fixed", "free"}
+    used : ndarray (M,) of bool, optional
+        Observations to use (default all); a point must keep two of them.
+    maxiter : int
+
+    Returns
+    -------
+    BundleResult
+
+    Raises
+    ------
+    InsufficientDataError
+        A point with fewer than two used observations, or no redundancy.
+    MissingDependencyError
+        Without GTSAM.
+    """
+    from .errors import InsufficientDataError
+    from .validation import check_option
+
+    rec = _rec(rec)
+    sigma_px = float(check_positive(sigma_px, "sigma_px"))
+    calibration = check_option(calibration, ("fixed", "free"), "calibration")
+    cameras = check_option(cameras, ("fixed", "free"), "cameras")
+    maxiter = check_integer(maxiter, "maxiter", minimum=1)
+    M = rec.n_observations
+    used = np.ones(M, bool) if used is None else np.asarray(used)
+    if used.dtype != bool or used.shape != (M,):
+        raise ShapeError(f"used must be a boolean array of shape ({M},), got {used.dtype} "
+                         f"{used.shape}")
+    n_views = np.bincount(rec.point[used], minlength=rec.n_points)
+    if np.any(n_views == 1):
+        raise InsufficientDataError(f"{int(np.count_nonzero(n_views == 1))} point(s) keep a "
+                                    "single observation (use none or at least two)")
+    if np.any(np.bincount(rec.camera[used], minlength=rec.n_cameras) == 0):
+        raise InsufficientDataError("a camera without used observations cannot be adjusted")
+    if cameras == "free" and rec.n_cameras < 2:
+        raise InsufficientDataError("a free network needs at least two cameras")
+    try:
+        import gtsam
+    except ImportError as err:
+        raise MissingDependencyError("gtsam_bundle_adjust needs GTSAM") from err
+    from gtsam.symbol_shorthand import K as Kk
+    from gtsam.symbol_shorthand import P as Pk
+    from gtsam.symbol_shorthand import X as Xk
+
+    C, P = rec.n_cameras, rec.n_points
+    size = float(np.max(np.ptp(np.concatenate([rec.Z, rec.points]), axis=0)))
+    graph = gtsam.NonlinearFactorGraph()
+    values = gtsam.Values()
+    noise = gtsam.noiseModel.Isotropic.Sigma(2, sigma_px)
+    obs = np.nonzero(used)[0]
+    for m in obs:
+        graph.add(gtsam.GeneralSFMFactor2Cal3Bundler(rec.xy[m], noise, Xk(rec.camera[m]),
+                                                      Pk(rec.point[m]), Kk(rec.camera[m])))
+    pose_sig = np.array([_TIGHT] * 3 + [_TIGHT * size] * 3)
+    for c in range(C):
+        pose = gtsam.Pose3(gtsam.Rot3(rec.R[c].T), rec.Z[c])
+        values.insert(Xk(c), pose)
+        cal = gtsam.Cal3Bundler(rec.focal[c], rec.k1[c], rec.k2[c], 0.0, 0.0)
+        values.insert(Kk(c), cal)
+        if calibration == "fixed":
+            graph.add(gtsam.PriorFactorCal3Bundler(
+                Kk(c), cal, gtsam.noiseModel.Diagonal.Sigmas(
+                    np.array([_TIGHT * rec.focal[c], _TIGHT, _TIGHT]))))
+        if cameras == "fixed" or c == 0:
+            graph.add(gtsam.PriorFactorPose3(Xk(c), pose,
+                                             gtsam.noiseModel.Diagonal.Sigmas(pose_sig)))
+    if cameras == "free":
+        graph.add(gtsam.RangeFactorPose3(Xk(0), Xk(1), float(np.linalg.norm(rec.Z[1] - rec.Z[0])),
+                                         gtsam.noiseModel.Isotropic.Sigma(1, _TIGHT * size)))
+    for j in range(P):
+        if n_views[j]:
+            values.insert(Pk(j), rec.points[j])
+    params = gtsam.LevenbergMarquardtParams()
+    params.setMaxIterations(maxiter)
+    params.setRelativeErrorTol(1e-12)
+    params.setAbsoluteErrorTol(0.0)
+    result = gtsam.LevenbergMarquardtOptimizer(graph, values, params).optimize()
+    R = np.stack([result.atPose3(Xk(c)).rotation().matrix().T for c in range(C)])
+    Z = np.stack([result.atPose3(Xk(c)).translation() for c in range(C)])
+    cal = [result.atCal3Bundler(Kk(c)) for c in range(C)]
+    X = np.stack([result.atPoint3(Pk(j)) if n_views[j] else rec.points[j] for j in range(P)])
+    out = Reconstruction(R=R, Z=Z, focal=np.array([k.fx() for k in cal]),
+                         k1=np.array([k.k1() for k in cal]), k2=np.array([k.k2() for k in cal]),
+                         points=X, camera=rec.camera, point=rec.point, xy=rec.xy,
+                         colors=rec.colors, source=rec.source)
+    res = reprojection_residuals(out)
+    n_unknown = 3 * int(np.count_nonzero(n_views)) + (6 * C if cameras == "free" else 0) + (3 * C if calibration == "free"
+                                                                 else 0)
+    defect = 7 if cameras == "free" else 0
+    redundancy = 2 * len(obs) - n_unknown + defect
+    if redundancy < 1:
+        raise InsufficientDataError(f"no redundancy (r = {redundancy})")
+    omega = float(np.sum(res[used] ** 2)) / sigma_px**2
+    rn = np.full((M, 2), np.nan)
+    rn[obs] = (1 - _hat_diagonal(graph.linearize(result), len(obs), C,
+                                 np.nonzero(n_views)[0], calibration, cameras, Xk, Kk,
+                                 Pk)).reshape(-1, 2)
+    keys = {"pose": [Xk(c) for c in range(C)], "point": [Pk(j) for j in range(P)],
+            "calibration": [Kk(c) for c in range(C)]}  # points without views have no key
+    return BundleResult(rec=out, used=used, residuals=res, redundancy_numbers=rn,
+                        sigma0=float(np.sqrt(omega / redundancy)), redundancy=int(redundancy),
+                        marginals=gtsam.Marginals(graph, result), keys=keys)
+
+
+def _hat_diagonal(lin, n_obs, C, points, calibration, cameras, Xk, Kk, Pk):
+    """Diagonal of ``A N^{-1} A^T`` for the projection rows (they come first in the graph).
+
+    Held variables (the tight priors) are removed as columns; the minimal gauge priors are
+    scaled to unit weight (the hat matrix does not depend on their weight, only on the column
+    space of the projection rows); the entries of ``N^{-1}`` are those of
+    :func:`pcvnotes.rao.selected_inverse` on the pattern of ``N``.
+    """
+    import gtsam
+    import scipy.sparse as sps
+
+    from .rao import selected_inverse
+    order = gtsam.Ordering()
+    for key in [Xk(c) for c in range(C)] + [Kk(c) for c in range(C)] + [Pk(j) for j in points]:
+        order.push_back(key)
+    A, _ = lin.jacobian(order)
+    keep = np.ones(A.shape[1], bool)
+    if cameras == "fixed":
+        keep[: 6 * C] = False
+    if calibration == "fixed":
+        keep[6 * C: 9 * C] = False
+    A = A[:, keep]
+    prior = A[2 * n_obs:]
+    norm = np.linalg.norm(prior, axis=1)
+    prior = prior[norm > 0] / norm[norm > 0, None]
+    A = sps.csr_matrix(np.vstack([A[: 2 * n_obs], prior]))
+    Sigma = selected_inverse((A.T @ A).tocsc())
+    rows = A[: 2 * n_obs]
+    return np.asarray((rows @ Sigma).multiply(rows).sum(axis=1)).ravel()

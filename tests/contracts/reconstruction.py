@@ -11,7 +11,7 @@ from pathlib import Path
 import numpy as np
 
 from contracts import Contract
-from pcvnotes import DataFormatError, InvalidValueError, ShapeError
+from pcvnotes import DataFormatError, InsufficientDataError, InvalidValueError, ShapeError
 from pcvnotes import reconstruction as rc
 from pcvnotes.lie import so3_exp
 
@@ -188,4 +188,24 @@ CONTRACTS = {
     "track_lengths": Contract(lambda: {"rec": _rec()}, bad=_NOT_REC),
     "tracks_of_length": Contract(lambda: {"rec": _rec(), "K": 3}, {"K": "count"}, bad=_NOT_REC),
     "gtsam_cameras": Contract(lambda: {"rec": _rec()}, bad=_NOT_REC),
+    "pixel_directions": Contract(
+        lambda: {"rec": _rec(), "xy": _scene()["xy"]}, {"xy": "points"}, bad=_NOT_REC + [
+            ("xy of another length", lambda kw: {**kw, "xy": kw["xy"][:-1]}, ShapeError)]),
+    "gtsam_bundle_adjust": Contract(
+        lambda: {"rec": _rec(), "sigma_px": 1.0, "calibration": "fixed", "cameras": "free"},
+        {"sigma_px": "positive", "calibration": "option", "cameras": "option"},
+        bad=_NOT_REC + [
+            ("a point left with one view", {"used": ~np.isin(np.arange(12), [0, 4])},
+             InsufficientDataError),
+            ("a camera without observations", {"used": np.arange(12) < 8},
+             InsufficientDataError),
+            ("used of the wrong type", {"used": np.ones(12)}, ShapeError),
+            ("self-calibration without redundancy",
+             lambda kw: {**kw, "calibration": "free",
+                         "used": np.isin(np.arange(12), [0, 1, 2, 3, 4, 5, 6, 7])},
+             InsufficientDataError)]),
+    "BundleResult": Contract(
+        lambda: {"rec": _rec()},
+        bad=_NOT_REC,
+        call=lambda fn, kw: rc.gtsam_bundle_adjust(kw["rec"]).point_covariance(0)),
 }
