@@ -641,7 +641,16 @@ class BundleResult:
 
     def point_covariance(self, j):
         """Marginal covariance (3, 3) of point ``j`` (scene coordinates)."""
-        return self.marginals.marginalCovariance(self.keys["point"][j])
+        return self._gtsam(lambda: self.marginals.marginalCovariance(self.keys["point"][j]))
+
+    @staticmethod
+    def _gtsam(call):
+        from .errors import SingularMatrixError
+        try:
+            return call()
+        except RuntimeError as err:
+            raise SingularMatrixError(f"GTSAM could not factor the information matrix: "
+                                      f"{str(err).strip().splitlines()[0]}") from None
 
     def joint_covariance(self, keys):
         """Joint marginal covariance of the given GTSAM keys, as one dense matrix."""
@@ -649,10 +658,10 @@ class BundleResult:
         kv = gtsam.KeyVector()
         for k in keys:
             kv.append(k)
-        return self.marginals.jointMarginalCovariance(kv).fullMatrix()
+        return self._gtsam(lambda: self.marginals.jointMarginalCovariance(kv).fullMatrix())
 
 
-_TIGHT = 1e-9
+_TIGHT = 1e-7
 
 
 def gtsam_bundle_adjust(rec, sigma_px=1.0, calibration="fixed", cameras="free", used=None,
@@ -667,7 +676,7 @@ def gtsam_bundle_adjust(rec, sigma_px=1.0, calibration="fixed", cameras="free", 
     estimates them too (self-calibration). ``cameras="free"`` fixes the gauge as note 5 does, with
     the least number of constraints: the pose of camera 0 (6) and the distance of camera 1 from
     it (1); ``cameras="fixed"`` holds all poses (the points are then triangulated from given
-    cameras, independently of each other). Held values are priors of standard deviation 1e-9
+    cameras, independently of each other). Held values are priors of standard deviation 1e-7
     (times the size of the scene for translations), so that ``gtsam.Marginals`` can factor the
     information matrix; they do not change the redundancy.
 
