@@ -643,9 +643,10 @@ class BundleResult:
         """Marginal covariance (3, 3) of point ``j`` (scene coordinates)."""
         return self._gtsam(lambda: self.marginals.marginalCovariance(self.keys["point"][j]))
 
-    @staticmethod
-    def _gtsam(call):
+    def _gtsam(self, call):
         from .errors import SingularMatrixError
+        if self.marginals is None:
+            raise SingularMatrixError("GTSAM could not factor the information matrix")
         try:
             return call()
         except RuntimeError as err:
@@ -661,7 +662,9 @@ class BundleResult:
         return self._gtsam(lambda: self.marginals.jointMarginalCovariance(kv).fullMatrix())
 
 
-_TIGHT = 1e-7
+_TIGHT = 1e-7          # the minimal gauge of the marginals
+_GAUGE_OPT = 1e-3      # ... and of the optimization (any weight gives the same estimate)
+_TIGHT_CAL = 1e-5      # held calibrations, relative (1e-7 stalls Levenberg-Marquardt on BAL data)
 
 
 def gtsam_bundle_adjust(rec, sigma_px=1.0, calibration="fixed", cameras="free", used=None,
@@ -675,10 +678,16 @@ def gtsam_bundle_adjust(rec, sigma_px=1.0, calibration="fixed", cameras="free", 
     ``calibration="fixed"`` holds the calibrations at their values (pre-calibration), ``"free"``
     estimates them too (self-calibration). ``cameras="free"`` fixes the gauge as note 5 does, with
     the least number of constraints: the pose of camera 0 (6) and the distance of camera 1 from
-    it (1); ``cameras="fixed"`` holds all poses (the points are then triangulated from given
-    cameras, independently of each other). Held values are priors of standard deviation 1e-7
-    (times the size of the scene for translations), so that ``gtsam.Marginals`` can factor the
-    information matrix; they do not change the redundancy.
+    it (1); ``cameras="fixed"`` holds all cameras (the points are then triangulated from given
+    cameras, independently of each other, with GTSAM's ``TriangulationFactorCal3Bundler``).
+    The gauge constraints are priors of standard deviation 1e-3 in the optimization (tighter
+    ones stall Levenberg-Marquardt; a minimal gauge does not change the estimate, whatever its
+    weight) and 1e-7 (times the size of the scene for translations) in ``gtsam.Marginals``
+    (at 1e-9 its Cholesky factorization fails on the Balbianello data); they add variances of
+    order 1e-14 (relative) to the marginals. Held calibrations are priors of relative standard
+    deviation 1e-5: they do not enter the redundancy, but their tiny variances do enter the
+    marginals. Where GTSAM cannot factor the information matrix, the marginal methods of the
+    result raise :class:`~pcvnotes.errors.SingularMatrixError`.
 
     Parameters
     ----------
@@ -736,25 +745,35 @@ def gtsam_bundle_adjust(rec, sigma_px=1.0, calibration="fixed", cameras="free", 
     values = gtsam.Values()
     noise = gtsam.noiseModel.Isotropic.Sigma(2, sigma_px)
     obs = np.nonzero(used)[0]
-    for m in obs:
-        graph.add(gtsam.GeneralSFMFactor2Cal3Bundler(rec.xy[m], noise, Xk(rec.camera[m]),
-                                                      Pk(rec.point[m]), Kk(rec.camera[m])))
-    pose_sig = np.array([_TIGHT] * 3 + [_TIGHT * size] * 3)
-    for c in range(C):
-        pose = gtsam.Pose3(gtsam.Rot3(rec.R[c].T), rec.Z[c])
-        values.insert(Xk(c), pose)
-        cal = gtsam.Cal3Bundler(rec.focal[c], rec.k1[c], rec.k2[c], 0.0, 0.0)
-        values.insert(Kk(c), cal)
-        if calibration == "fixed":
-            graph.add(gtsam.PriorFactorCal3Bundler(
-                Kk(c), cal, gtsam.noiseModel.Diagonal.Sigmas(
-                    np.array([_TIGHT * rec.focal[c], _TIGHT, _TIGHT]))))
-        if cameras == "fixed" or c == 0:
-            graph.add(gtsam.PriorFactorPose3(Xk(c), pose,
-                                             gtsam.noiseModel.Diagonal.Sigmas(pose_sig)))
-    if cameras == "free":
-        graph.add(gtsam.RangeFactorPose3(Xk(0), Xk(1), float(np.linalg.norm(rec.Z[1] - rec.Z[0])),
-                                         gtsam.noiseModel.Isotropic.Sigma(1, _TIGHT * size)))
+    if cameras == "fixed":               # the cameras are constants of the factors
+        cams = gtsam_cameras(rec)
+        for m in obs:
+            graph.add(gtsam.TriangulationFactorCal3Bundler(cams[rec.camera[m]], rec.xy[m], noise,
+                                                           Pk(rec.point[m])))
+    else:
+        for m in obs:
+            graph.add(gtsam.GeneralSFMFactor2Cal3Bundler(rec.xy[m], noise, Xk(rec.camera[m]),
+                                                          Pk(rec.point[m]), Kk(rec.camera[m])))
+        for c in range(C):
+            pose = gtsam.Pose3(gtsam.Rot3(rec.R[c].T), rec.Z[c])
+            values.insert(Xk(c), pose)
+            cal = gtsam.Cal3Bundler(rec.focal[c], rec.k1[c], rec.k2[c], 0.0, 0.0)
+            values.insert(Kk(c), cal)
+            if calibration == "fixed":
+                graph.add(gtsam.PriorFactorCal3Bundler(
+                    Kk(c), cal, gtsam.noiseModel.Diagonal.Sigmas(
+                        _TIGHT_CAL * np.array([rec.focal[c], 1.0, 1.0]))))
+
+    def gauged(tight):
+        """The graph with the minimal gauge (pose 0, one distance) at the given tightness."""
+        g = gtsam.NonlinearFactorGraph(graph)
+        if cameras == "free":
+            g.add(gtsam.PriorFactorPose3(
+                Xk(0), gtsam.Pose3(gtsam.Rot3(rec.R[0].T), rec.Z[0]),
+                gtsam.noiseModel.Diagonal.Sigmas(np.array([tight] * 3 + [tight * size] * 3))))
+            g.add(gtsam.RangeFactorPose3(Xk(0), Xk(1), float(np.linalg.norm(rec.Z[1] - rec.Z[0])),
+                                         gtsam.noiseModel.Isotropic.Sigma(1, tight * size)))
+        return g
     for j in range(P):
         if n_views[j]:
             values.insert(Pk(j), rec.points[j])
@@ -762,18 +781,22 @@ def gtsam_bundle_adjust(rec, sigma_px=1.0, calibration="fixed", cameras="free", 
     params.setMaxIterations(maxiter)
     params.setRelativeErrorTol(1e-12)
     params.setAbsoluteErrorTol(0.0)
-    result = gtsam.LevenbergMarquardtOptimizer(graph, values, params).optimize()
-    R = np.stack([result.atPose3(Xk(c)).rotation().matrix().T for c in range(C)])
-    Z = np.stack([result.atPose3(Xk(c)).translation() for c in range(C)])
-    cal = [result.atCal3Bundler(Kk(c)) for c in range(C)]
+    result = gtsam.LevenbergMarquardtOptimizer(gauged(_GAUGE_OPT), values, params).optimize()
+    graph = gauged(_TIGHT)
     X = np.stack([result.atPoint3(Pk(j)) if n_views[j] else rec.points[j] for j in range(P)])
-    out = Reconstruction(R=R, Z=Z, focal=np.array([k.fx() for k in cal]),
-                         k1=np.array([k.k1() for k in cal]), k2=np.array([k.k2() for k in cal]),
-                         points=X, camera=rec.camera, point=rec.point, xy=rec.xy,
-                         colors=rec.colors, source=rec.source)
+    if cameras == "fixed":
+        R, Z, f, k1, k2 = rec.R, rec.Z, rec.focal, rec.k1, rec.k2
+    else:
+        R = np.stack([result.atPose3(Xk(c)).rotation().matrix().T for c in range(C)])
+        Z = np.stack([result.atPose3(Xk(c)).translation() for c in range(C)])
+        cal = [result.atCal3Bundler(Kk(c)) for c in range(C)]
+        f, k1, k2 = (np.array([k.fx() for k in cal]), np.array([k.k1() for k in cal]),
+                     np.array([k.k2() for k in cal]))
+    out = Reconstruction(R=R, Z=Z, focal=f, k1=k1, k2=k2, points=X, camera=rec.camera,
+                         point=rec.point, xy=rec.xy, colors=rec.colors, source=rec.source)
     res = reprojection_residuals(out)
-    n_unknown = 3 * int(np.count_nonzero(n_views)) + (6 * C if cameras == "free" else 0) + (3 * C if calibration == "free"
-                                                                 else 0)
+    n_unknown = (3 * int(np.count_nonzero(n_views)) + (6 * C if cameras == "free" else 0)
+                 + (3 * C if calibration == "free" and cameras == "free" else 0))
     defect = 7 if cameras == "free" else 0
     redundancy = 2 * len(obs) - n_unknown + defect
     if redundancy < 1:
@@ -785,9 +808,13 @@ def gtsam_bundle_adjust(rec, sigma_px=1.0, calibration="fixed", cameras="free", 
                                  Pk)).reshape(-1, 2)
     keys = {"pose": [Xk(c) for c in range(C)], "point": [Pk(j) for j in range(P)],
             "calibration": [Kk(c) for c in range(C)]}  # points without views have no key
+    try:
+        marginals = gtsam.Marginals(graph, result)
+    except RuntimeError:
+        marginals = None           # point_covariance says so
     return BundleResult(rec=out, used=used, residuals=res, redundancy_numbers=rn,
                         sigma0=float(np.sqrt(omega / redundancy)), redundancy=int(redundancy),
-                        marginals=gtsam.Marginals(graph, result), keys=keys)
+                        marginals=marginals, keys=keys)
 
 
 def _hat_diagonal(lin, n_obs, C, points, calibration, cameras, Xk, Kk, Pk):
@@ -803,13 +830,12 @@ def _hat_diagonal(lin, n_obs, C, points, calibration, cameras, Xk, Kk, Pk):
 
     from .rao import selected_inverse
     order = gtsam.Ordering()
-    for key in [Xk(c) for c in range(C)] + [Kk(c) for c in range(C)] + [Pk(j) for j in points]:
+    cams = [Xk(c) for c in range(C)] + [Kk(c) for c in range(C)] if cameras == "free" else []
+    for key in cams + [Pk(j) for j in points]:
         order.push_back(key)
     A, _ = lin.jacobian(order)
     keep = np.ones(A.shape[1], bool)
-    if cameras == "fixed":
-        keep[: 6 * C] = False
-    if calibration == "fixed":
+    if calibration == "fixed" and cameras == "free":
         keep[6 * C: 9 * C] = False
     A = A[:, keep]
     prior = A[2 * n_obs:]
