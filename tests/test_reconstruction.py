@@ -241,3 +241,37 @@ def test_binary_and_missing_files(tmp_path):
         rc.read_bundler(_write(tmp_path, b"\xff\xfe\x00\x81", "bin.out"))
     with pytest.raises(DataFormatError, match="cannot be read"):
         rc.read_bal(tmp_path / "missing.txt")
+
+
+def test_bundle_adjustment_redundancy_gauge_and_numbers():
+    gtsam = pytest.importorskip("gtsam")
+    assert gtsam
+    s = _scene(6, C=3, P=15)
+    rng = np.random.default_rng(6)
+    noisy = rc.Reconstruction(**{**s, "xy": s["xy"] + 0.5 * rng.normal(size=s["xy"].shape)})
+    M, C, P = noisy.n_observations, 3, 15
+    for cal, cams, r in (("fixed", "free", 2 * M - 6 * C - 3 * P + 7),
+                         ("free", "free", 2 * M - 9 * C - 3 * P + 7),
+                         ("fixed", "fixed", 2 * M - 3 * P)):
+        ba = rc.gtsam_bundle_adjust(noisy, 0.5, calibration=cal, cameras=cams)
+        assert ba.redundancy == r, (cal, cams)
+        assert abs(np.nansum(ba.redundancy_numbers) - r) < 1e-6 * r, (cal, cams)
+        assert np.all((ba.redundancy_numbers > -1e-9) & (ba.redundancy_numbers < 1 + 1e-9))
+        # the gauge holds camera 0 and the distance to camera 1
+        assert np.allclose(ba.rec.Z[0], noisy.Z[0], atol=1e-6)
+        assert np.isclose(np.linalg.norm(ba.rec.Z[1] - ba.rec.Z[0]),
+                          np.linalg.norm(noisy.Z[1] - noisy.Z[0]), rtol=1e-6)
+        omega = np.sum(rc.reprojection_residuals(ba.rec) ** 2) / 0.25
+        assert np.isclose(ba.sigma0**2, omega / r)
+        if cal == "fixed":
+            assert np.array_equal(ba.rec.focal, noisy.focal) or np.allclose(
+                ba.rec.focal, noisy.focal, rtol=1e-4)
+    # with the cameras fixed, GTSAM's marginal is the package's pinhole covariance (no distortion)
+    flat = rc.Reconstruction(**{**s, "k1": 0 * s["k1"], "k2": 0 * s["k2"],
+                                "xy": rc.project(s["points"][s["point"]], s["R"][s["camera"]],
+                                                 s["Z"][s["camera"]], s["focal"][s["camera"]])})
+    fix = rc.gtsam_bundle_adjust(flat, 0.5, cameras="fixed")
+    Kc = np.stack([np.diag([f, f, 1.0]) for f in s["focal"]])
+    for j in range(3):
+        ref = tr.pinhole_covariance(s["points"][j], Kc, s["R"], s["Z"], 0.5)
+        assert np.allclose(fix.point_covariance(j), ref, rtol=1e-6, atol=0)

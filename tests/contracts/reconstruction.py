@@ -207,5 +207,5 @@ CONTRACTS = {
     "BundleResult": Contract(
         lambda: {"rec": _rec()},
         bad=_NOT_REC,
-        call=lambda fn, kw: rc.gtsam_bundle_adjust(kw["rec"]).point_covariance(0)),
+        call=lambda fn, kw: rc.gtsam_bundle_adjust(kw["rec"], cameras="fixed").point_covariance(0)),
 }
