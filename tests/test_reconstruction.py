@@ -118,6 +118,8 @@ def test_distortion_round_trip_and_model():
     r2 = np.sum(p**2, axis=1, keepdims=True)
     assert np.allclose(q, p * (1 + k1 * r2 + k2 * r2**2), rtol=0, atol=1e-15)
     assert np.abs(rc.undistort(q, k1, k2) - p).max() < 1e-13
+    # Newton's method converges quadratically: six steps reach rounding from rho = |q|
+    assert np.abs(rc.undistort(q, k1, k2, maxiter=6) - p).max() < 1e-13
     assert np.array_equal(rc.undistort(np.zeros((1, 2)), k1, k2), np.zeros((1, 2)))
 
 
