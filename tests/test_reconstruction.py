@@ -277,3 +277,22 @@ def test_bundle_adjustment_redundancy_gauge_and_numbers():
     for j in range(3):
         ref = tr.pinhole_covariance(s["points"][j], Kc, s["R"], s["Z"], 0.5)
         assert np.allclose(fix.point_covariance(j), ref, rtol=1e-6, atol=0)
+
+
+def test_ransac_finds_the_plane_and_its_inliers():
+    rng = np.random.default_rng(7)
+    n_in, n_out = 60, 30
+    P = np.c_[rng.uniform(-1, 1, (n_in, 2)), np.zeros(n_in)]
+    sig = 0.01
+    P[:, 2] += sig * rng.normal(size=n_in)
+    Q = rng.uniform(-1, 1, (n_out, 3)) * [1, 1, 0.5]
+    Q[:, 2] += np.sign(Q[:, 2]) * 0.1                   # clearly off the plane
+    X = np.concatenate([P, Q])
+    cov = np.broadcast_to(sig**2 * np.eye(3), (len(X), 3, 3)).copy()
+    inl, A = rc.ransac_plane(X, cov, np.random.default_rng(0))
+    assert np.all(~inl[n_in:])
+    assert inl[:n_in].sum() >= 0.99 * n_in - 3           # alpha = 0.001 per point
+    assert abs(abs(A[2]) - 1) < 1e-2
+    # the threshold is k standard deviations: with k = 0 no point but the three is inlier
+    inl0, _ = rc.ransac_plane(X, cov, np.random.default_rng(0), k=1e-9, iterations=5)
+    assert inl0.sum() == 3

@@ -60,6 +60,7 @@ __all__ = [
     "gtsam_cameras",
     "BundleResult",
     "gtsam_bundle_adjust",
+    "ransac_plane",
 ]
 
 #: ``diag(1, -1, -1)``: turns a camera frame looking down -z with y up into the book's.
@@ -845,3 +846,73 @@ def _hat_diagonal(lin, n_obs, C, points, calibration, cameras, Xk, Kk, Pk):
     Sigma = selected_inverse((A.T @ A).tocsc())
     rows = A[: 2 * n_obs]
     return np.asarray((rows @ Sigma).multiply(rows).sum(axis=1)).ravel()
+
+
+# ----------------------------------------------------------------------------------------------
+# a plane segment
+
+
+def ransac_plane(X, cov, rng, k=None, iterations=500, alpha=0.001):
+    """Largest plane segment of a point cloud by RANSAC, with a statistical inlier test.
+
+    Each trial plane passes through three points drawn without replacement; a point is an inlier
+    when its distance ``d_i`` to the plane is within ``k`` standard deviations ``sqrt(n^T
+    Sigma_ii n)`` of the distance (``k`` by default the two-sided ``1 - alpha/2`` quantile of the
+    normal, so ``d_i^2 / var_i`` is tested against chi-square(1) at level ``alpha``). The plane
+    with most inliers wins (ties: the first found).
+
+    Parameters
+    ----------
+    X : ndarray (I, 3)
+    cov : ndarray (I, 3, 3)
+        Covariances of the points (e.g. GTSAM's marginals scaled by sigma0^2).
+    rng : numpy.random.Generator
+    k : float, optional
+    iterations : int
+    alpha : float
+
+    Returns
+    -------
+    inliers : ndarray (I,) of bool
+    A : ndarray (4,)
+        The plane ``[n; -n^T X_0]`` of the best trial (``|n| = 1``).
+
+    Raises
+    ------
+    InsufficientDataError
+        Fewer than three points.
+    """
+    from scipy.stats import norm
+
+    from .errors import InsufficientDataError
+    from .validation import check_covariance, check_probability, check_rng
+    X = check_vectors(X, 3, "X")
+    if X.ndim != 2:
+        raise ShapeError(f"X must have shape (I, 3), got {X.shape}")
+    if X.shape[0] < 3:
+        raise InsufficientDataError(f"a plane needs three points, got {X.shape[0]}")
+    cov = check_covariance(cov, 3, "cov")
+    if cov.shape != (X.shape[0], 3, 3):
+        raise ShapeError(f"cov must have shape ({X.shape[0]}, 3, 3), got {cov.shape}")
+    rng = check_rng(rng)
+    iterations = check_integer(iterations, "iterations", minimum=1)
+    alpha = check_probability(alpha, "alpha")
+    k = norm.ppf(1 - alpha / 2) if k is None else check_positive(k, "k")
+    c = X.mean(axis=0)
+    Xc = X - c
+    best, best_A = None, None
+    for _ in range(iterations):
+        i3 = rng.choice(X.shape[0], 3, replace=False)
+        n = np.cross(Xc[i3[1]] - Xc[i3[0]], Xc[i3[2]] - Xc[i3[0]])
+        nn = np.linalg.norm(n)
+        if not nn > 1e-12 * np.sum((Xc[i3] - Xc[i3].mean(0)) ** 2):
+            continue                                   # collinear sample
+        n = n / nn
+        d = (Xc - Xc[i3[0]]) @ n
+        var = np.einsum("i,nij,j->n", n, cov, n)
+        inl = d**2 <= k**2 * var
+        if best is None or inl.sum() > best.sum():
+            best, best_A = inl, np.r_[n, -n @ (Xc[i3[0]] + c)]
+    if best is None:
+        raise DegenerateGeometryError("every sample of three points was collinear")
+    return best, best_A

@@ -204,6 +204,13 @@ CONTRACTS = {
              lambda kw: {**kw, "calibration": "free",
                          "used": np.isin(np.arange(12), [0, 1, 2, 3, 4, 5, 6, 7])},
              InsufficientDataError)]),
+    "ransac_plane": Contract(
+        lambda: {"X": _scene(P=8)["points"], "cov": np.broadcast_to(1e-4 * np.eye(3),
+                                                                     (8, 3, 3)).copy(),
+                 "rng": np.random.default_rng(0), "iterations": 20, "alpha": 0.001},
+        {"X": "points", "cov": "cov", "rng": "rng", "iterations": "count", "alpha": "prob"},
+        bad=[("two points", lambda kw: {**kw, "X": kw["X"][:2], "cov": kw["cov"][:2]},
+              InsufficientDataError)]),
     "BundleResult": Contract(
         lambda: {"rec": _rec()},
         bad=_NOT_REC,
