@@ -5,7 +5,7 @@ Carlo samples and their power), :mod:`~pcvnotes.symbolic` (sympy helpers),
 :mod:`~pcvnotes.validation` (input checks), :mod:`~pcvnotes.errors` (exception classes),
 :mod:`~pcvnotes.ledger` (a chapter's coverage and proof-strength record), :mod:`~pcvnotes.style`
 (the figure style), and one module per chapter topic (``ghm``, ``rao``, ``means``, ``motions``,
-``planes``, ``triangulation``, ``probes``).
+``planes``, ``triangulation``, ``probes``, and ``reconstruction`` for the real data sets).
 """
 
 from .errors import (
