@@ -141,3 +141,57 @@ def test_banded_1e6_pcvnotes(benchmark):
 @pytest.mark.compare(K3, "SelInv")
 def test_banded_1e6_selinv(benchmark):
     _selinv(benchmark, "banded, n = 1e6", rounds=1)
+
+
+# -- a real sparse problem: the pose graph sphere2500 that ships with GTSAM (issue 13) -----------
+
+K4 = "selected inverse, sphere2500 pose graph (15000 unknowns), all 2500 pose blocks"
+
+
+@pytest.fixture(scope="module")
+def sphere2500():
+    """Normal matrix of sphere2500 linearized at the odometry chain, gauge fixed by a prior on
+    pose 0 (as in chapter 2), with the graph and values for gtsam.Marginals."""
+    gtsam = pytest.importorskip("gtsam")
+    graph_all, _ = gtsam.load3D(gtsam.findExampleDataFile("sphere2500.txt"))
+    graph, poses = gtsam.NonlinearFactorGraph(), {0: gtsam.Pose3()}
+    for i in range(graph_all.size()):
+        f = graph_all.at(i)
+        a, b = f.keys()
+        graph.add(f)
+        if b == a + 1 and a in poses and b not in poses:
+            poses[b] = poses[a].compose(f.measured())
+    values = gtsam.Values()
+    for k, p in poses.items():
+        values.insert(k, p)
+    graph.add(gtsam.PriorFactorPose3(0, poses[0], gtsam.noiseModel.Isotropic.Sigma(6, 0.1)))
+    r, c, v = graph.linearize(values).sparseJacobian_()
+    J = sps.csc_matrix((v, (r.astype(int) - 1, c.astype(int) - 1)))[:, :6 * len(poses)]
+    return (J.T @ J).tocsc(), graph, values, len(poses)
+
+
+@pytest.mark.compare(K4, "pcvnotes")
+def test_sphere2500_selected_inverse(benchmark, sphere2500):
+    N, graph, values, P = sphere2500
+    Z = benchmark.pedantic(rao.selected_inverse, (N,), rounds=3, iterations=1)
+    import gtsam
+    marg = gtsam.Marginals(graph, values)
+    rel = 0.0
+    for k in range(0, P, 25):
+        B = marg.marginalCovariance(k)
+        rel = max(rel, np.abs(Z[6 * k:6 * k + 6, 6 * k:6 * k + 6].toarray() - B).max()
+                  / np.abs(B).max())
+    benchmark.extra_info["max_rel_block_difference"] = rel
+    assert rel < 1e-8      # measured 2.4e-9: the conditioning of N limits both solvers
+
+
+@pytest.mark.compare(K4, "gtsam.Marginals (all blocks)")
+def test_sphere2500_gtsam_marginals(benchmark, sphere2500):
+    import gtsam
+    _, graph, values, P = sphere2500
+
+    def marginals():
+        marg = gtsam.Marginals(graph, values)
+        return [marg.marginalCovariance(k) for k in range(P)]
+
+    benchmark.pedantic(marginals, rounds=1, iterations=1)
