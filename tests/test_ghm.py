@@ -507,6 +507,28 @@ def test_ghm_rotation_observations_manifold():
     np.testing.assert_allclose(res.omega_g, res.omega, rtol=1e-6)
 
 
+def test_ghm_counting_boundaries():
+    """(1.6)-(1.9): G = U gives R = 0 and sigma0^2 = 1 (Algorithm 1, line 17); G > U + N is
+    refused before any matrix is inverted."""
+    rng = np.random.default_rng(27)
+    _, L, cov = circle_data(rng, I=3)                      # G = U = 3
+    r0 = gauss_helmert(circle_g, L, cov, np.array([1.0, 2, 3]), jac_x=circle_jx, jac_y=circle_jy)
+    assert r0.redundancy == 0 and r0.sigma0_sq == 1.0
+    assert np.abs(r0.v).max() < 1e-9 * np.sqrt(cov.max())  # three points fix the circle
+
+    def g3(x, y):                                          # c = 3 constraints on d = 1 value
+        return (y - x[..., None, :]) * np.ones(3)
+
+    l1 = np.array([[0.5]])
+    with pytest.raises(InsufficientDataError, match="exceed"):  # G = 3 > U + N = 1 + 1
+        gauss_helmert(g3, l1, np.eye(1), np.zeros(1), jac_x=lambda x, y: -np.ones((1, 3, 1)),
+                      jac_y=lambda x, y: np.ones((1, 3, 1)))
+    X = rng.standard_normal((7, 2))
+    Y = rng.standard_normal((4, 7))
+    with pytest.raises(InsufficientDataError, match="exceed"):  # G = 7 > U + N = 6
+        linear_gauss_helmert(X, Y, None, rng.standard_normal(4))
+
+
 def test_ghm_errors():
     rng = np.random.default_rng(26)
     _, L, cov = circle_data(rng, I=2)

@@ -221,3 +221,55 @@ def test_exp_matches_scipy_rotation_at_all_angles():
 
     r = rotvec_with_angle(np.random.default_rng(11), ANGLES + [4.0, 6.0, 2 * np.pi, 9.0])
     assert np.abs(lie.so3_exp(r) - Rotation.from_rotvec(r).as_matrix()).max() < 1e-15 * 4
+
+
+# ---------------------------------------------------------------- Cayley form (1.85)
+
+
+def test_cayley_matches_the_matrix_form_and_the_half_angle():
+    rng = np.random.default_rng(11)
+    r = rotvec_with_angle(rng, ANGLES[:-1]) * 3.0   # Cayley vectors of length up to ~9.4
+    S = lie.skew(0.5 * r)
+    ref = (np.eye(3) + S) @ np.linalg.inv(np.eye(3) - S)          # (1.85) as written
+    C = lie.so3_cayley(r)
+    assert np.abs(C - ref).max() < 1e-14
+    # a rotation about r/|r| by 2 atan(|r|/2)
+    t = np.linalg.norm(r, axis=-1, keepdims=True)
+    axis = np.divide(r, t, out=np.zeros_like(r), where=t > 0)
+    assert np.abs(C - lie.so3_exp(2 * np.arctan(0.5 * t) * axis)).max() < 1e-14
+    assert np.allclose(C @ np.swapaxes(C, -1, -2), np.eye(3), atol=1e-14)
+    assert np.allclose(np.linalg.det(C), 1.0, atol=1e-14)
+
+
+def test_cayley_third_order_term():
+    """Cayley - exp = S^3/12 + O(|r|^4): the scaled difference converges to it."""
+    rng = np.random.default_rng(12)
+    d = rng.normal(size=3)
+    for eps in (1e-2, 1e-3):
+        r = eps * d
+        diff = lie.so3_cayley(r) - lie.so3_exp(r)
+        S = lie.skew(r)
+        assert np.abs(diff - S @ S @ S / 12).max() < 2 * eps**4 * np.linalg.norm(d) ** 4
+
+
+@given(vec3)
+@settings(max_examples=50, deadline=None)
+def test_cayley_round_trip(r):
+    back = lie.so3_cayley_inv(lie.so3_cayley(r))
+    assert np.allclose(back, r, atol=1e-12 * (1 + np.linalg.norm(r)) ** 2)
+
+
+def test_cayley_batched_and_refused_at_half_turn():
+    r = np.random.default_rng(13).normal(size=(4, 2, 3))
+    C = lie.so3_cayley(r)
+    assert C.shape == (4, 2, 3, 3)
+    assert np.allclose(C[2, 1], lie.so3_cayley(r[2, 1]))
+    assert np.allclose(lie.so3_cayley_inv(C), r, atol=1e-12)
+    with pytest.raises(SingularMatrixError):
+        lie.so3_cayley_inv(lie.so3_exp([np.pi, 0.0, 0.0]))
+    with pytest.raises(NotARotationError):
+        lie.so3_cayley_inv(2 * np.eye(3))
+    with pytest.raises(ShapeError):
+        lie.so3_cayley(np.ones(4))
+    with pytest.raises(NonFiniteError):
+        lie.so3_cayley([np.nan, 0.0, 0.0])

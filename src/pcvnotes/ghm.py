@@ -1002,6 +1002,10 @@ def _ghm_grouped(g, jac_x, jac_y, ux, uy, res_fn, l, cov, x, y0, tol, maxiter, s
     if R < 0:
         raise InsufficientDataError(f"redundancy R = G - U = {G} - {U} < 0: not enough "
                                     "constraints (Algorithm 1, line 2)")
+    if G > U + I * e:
+        raise InsufficientDataError(
+            f"G = {G} constraints exceed U + N = {U} + {I * e} unknowns (1.8): the constraints "
+            "are contradictory in general")
     history = []
     converged = np.zeros(B, dtype=bool)
     # corrections in units of sigma cannot fall below the rounding of the observations

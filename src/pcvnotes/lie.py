@@ -30,6 +30,8 @@ __all__ = [
     "vee",
     "so3_exp",
     "so3_log",
+    "so3_cayley",
+    "so3_cayley_inv",
     "so3_left_jacobian",
     "so3_left_jacobian_inv",
     "se3_hat",
@@ -249,6 +251,63 @@ def so3_log(R):
     NotARotationError
     """
     return _rowwise(_so3_log, check_rotation(R), 2, (3,))
+
+
+def _so3_cayley(r):
+    # with a = r/2: (I + S(a))(I - S(a))^-1 = I + 2 (S(a) + S(a)^2) / (1 + |a|^2), and
+    # S(a)^2 = a a^T - |a|^2 I, so R = c0 I + c1 S(r) + c2 r r^T with d = 4 + |r|^2:
+    # c0 = (4 - |r|^2)/d, c1 = 4/d, c2 = 2/d
+    t2 = np.einsum("...i,...i->...", r, r)
+    d = 4.0 + t2
+    return _poly_skew(r, (4.0 - t2) / d, 4.0 / d, 2.0 / d)
+
+
+def so3_cayley(r):
+    """Rotation ``R = (I + S(r/2)) (I - S(r/2))^-1`` of the Cayley form (note 1, (1.85)).
+
+    In closed form ``R = ((4 - |r|^2) I + 4 S(r) + 2 r r^T) / (4 + |r|^2)``: a rotation about
+    ``r/|r|`` by the angle ``2 atan(|r|/2)``. It agrees with ``so3_exp(r)`` to second order in
+    ``r``; the third-order terms differ by ``S(r)^3/12 = -|r|^2 S(r)/12``.
+
+    Parameters
+    ----------
+    r : array_like, shape (..., 3)
+
+    Returns
+    -------
+    ndarray, shape (..., 3, 3)
+    """
+    return _rowwise(_so3_cayley, check_vectors(r, 3, "r"), 1, (3, 3))
+
+
+def so3_cayley_inv(R):
+    """Inverse of :func:`so3_cayley`: ``r = 4 vee(R) / (1 + tr R)``.
+
+    From ``vee(R) = 4 r / (4 + |r|^2)`` and ``1 + tr R = 16 / (4 + |r|^2)``. The Cayley vector
+    has length ``2 tan(angle/2)`` and does not exist for a half turn.
+
+    Parameters
+    ----------
+    R : array_like, shape (..., 3, 3)
+
+    Returns
+    -------
+    ndarray, shape (..., 3)
+
+    Raises
+    ------
+    NotARotationError
+    SingularMatrixError
+        For rotations by an angle of pi (``1 + tr R = 0``: ``I + R`` is singular), detected as
+        ``1 + tr R <= 1e-12`` (the trace of a rotation lies in ``[-1, 3]``, so the criterion
+        is free of units).
+    """
+    R = check_rotation(R)
+    denom = 1.0 + np.trace(R, axis1=-2, axis2=-1)
+    if np.any(denom <= 1e-12):
+        raise SingularMatrixError("the Cayley vector does not exist for a rotation by pi "
+                                  "(1 + tr R = 0)")
+    return 4.0 * _vee(R) / denom[..., None]
 
 
 def _so3_left_jacobian(r):

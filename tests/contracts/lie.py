@@ -99,6 +99,11 @@ CONTRACTS = {
     "vee": Contract(lambda: {"S": lie.skew([1.0, 2.0, 3.0])}, {"S": "array"}),
     "so3_exp": Contract(lambda: {"r": np.array([0.3, -1.2, 2.0])}, {"r": "array"}),
     "so3_log": Contract(lambda: {"R": rotation(1)}, {"R": "rotation"}),
+    "so3_cayley": Contract(lambda: {"r": np.array([0.3, -1.2, 2.0])}, {"r": "array"}),
+    "so3_cayley_inv": Contract(
+        lambda: {"R": rotation(5)}, {"R": "rotation"},
+        bad=[("a half turn (I + R singular)", {"R": np.diag([1.0, -1.0, -1.0])},
+              SingularMatrixError)]),
     "so3_left_jacobian": Contract(lambda: {"r": np.array([0.3, -1.2, 2.0])}, {"r": "array"}),
     "so3_left_jacobian_inv": Contract(
         lambda: {"r": np.array([0.3, -1.2, 2.0])}, {"r": "array"},
