@@ -212,6 +212,26 @@ def test_loewner_orders(scan):
     np.testing.assert_allclose(yy["A"], yy["C"], atol=tol)                     # (2.68)
 
 
+@pytest.mark.parametrize("seed, n_points, knots, block, rho", [
+    (40, 120, 3, 2, 0.1), (41, 240, 4, 3, 0.6), (42, 200, 5, 4, -0.2), (43, 90, 3, 1, 0.0)])
+def test_loewner_orders_hold_on_other_configurations(seed, n_points, knots, block, rho):
+    """(2.3), (2.67)-(2.70) are orderings of the models, not properties of one scan: they must
+    hold for other sizes, surfaces, block lengths and correlations (negative ones included)."""
+    sc, _ = rao.laser_scan_problem(np.random.default_rng(seed), n_points, knots, block=block,
+                                   rho_block=rho)
+    T = rao.table_covariances(sc)
+    Y = sc.n_obj
+    tol = 1e-9 * np.abs(T["C"]).max()
+    yy = {m: T[m][:Y, :Y] for m in "ABCD"}
+    assert rao.loewner_eigenvalues(T["A"], T["B"]).min() > -tol
+    assert rao.loewner_eigenvalues(T["C"], T["A"]).min() > -tol
+    assert rao.loewner_eigenvalues(yy["B"], yy["D"]).min() > -tol
+    assert rao.loewner_eigenvalues(yy["A"], yy["B"]).min() > -tol
+    np.testing.assert_allclose(yy["A"], yy["C"], atol=tol)
+    # the orderings are strict somewhere: the models do differ
+    assert rao.loewner_eigenvalues(T["A"], T["B"]).max() > 1e-6 * np.abs(T["A"]).max()
+
+
 def test_selected_covariance_model_c(scan):
     sc, theta = scan
     y, _ = rao.sample_scan(sc, theta, np.random.default_rng(22), 1)
