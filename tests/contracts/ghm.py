@@ -15,6 +15,7 @@ estimate only to first order) to a relative 1e-6 with a shift and 1e-9 without.
 """
 
 import numpy as np
+from test_ghm import circle_g, circle_jx, circle_jy  # the circle model of the unit tests
 
 from contracts import Contract, spd
 from pcvnotes import (
@@ -71,20 +72,6 @@ def _gmm_unit_invariance(fn):
 
 
 # -- the nonlinear model: a circle through points --------------------------------------------
-
-def circle_g(x, y):
-    return (np.sum((y - x[..., None, :2]) ** 2, -1) - x[..., None, 2] ** 2)[..., None]
-
-
-def circle_jx(x, y):
-    d = y - x[..., None, :2]
-    r = np.broadcast_to(-2 * x[..., None, 2:3], d.shape[:-1] + (1,))
-    return np.concatenate([-2 * d, r], -1)[..., None, :]
-
-
-def circle_jy(x, y):
-    return (2 * (y - x[..., None, :2]))[..., None, :]
-
 
 def _circle(seed=0, I=12, s=0.05):
     rng = np.random.default_rng(seed)
