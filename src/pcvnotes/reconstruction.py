@@ -852,14 +852,17 @@ def _hat_diagonal(lin, n_obs, C, points, calibration, cameras, Xk, Kk, Pk):
 # a plane segment
 
 
-def ransac_plane(X, cov, rng, k=None, iterations=500, alpha=0.001):
+def ransac_plane(X, cov, rng, k=None, iterations=500, alpha=0.001, up=None, max_tilt=None):
     """Largest plane segment of a point cloud by RANSAC, with a statistical inlier test.
 
-    Each trial plane passes through three points drawn without replacement; a point is an inlier
-    when its distance ``d_i`` to the plane is within ``k`` standard deviations ``sqrt(n^T
-    Sigma_ii n)`` of the distance (``k`` by default the two-sided ``1 - alpha/2`` quantile of the
-    normal, so ``d_i^2 / var_i`` is tested against chi-square(1) at level ``alpha``). The plane
-    with most inliers wins (ties: the first found).
+    Each trial plane passes through three points drawn at random (a draw that repeats a point
+    or is collinear is skipped); a point is an inlier when its distance ``d_i`` to the plane is
+    within ``k`` standard deviations ``sqrt(n^T Sigma_ii n)`` of the distance (``k`` by default
+    the two-sided ``1 - alpha/2`` quantile of the normal, so ``d_i^2 / var_i`` is tested against
+    chi-square(1) at level ``alpha``). With ``up`` and ``max_tilt`` only vertical planes are
+    tried: a trial whose normal ``n`` makes an angle larger than ``max_tilt`` with the
+    horizontal, ``|n^T up| > sin(max_tilt)``, is skipped. The plane with most inliers wins
+    (ties: the first found).
 
     Parameters
     ----------
@@ -869,7 +872,12 @@ def ransac_plane(X, cov, rng, k=None, iterations=500, alpha=0.001):
     rng : numpy.random.Generator
     k : float, optional
     iterations : int
+        Number of trials (drawn in chunks, vectorized).
     alpha : float
+    up : ndarray (3,), optional
+        The vertical direction (normalized here); needs ``max_tilt``.
+    max_tilt : float, optional
+        Largest angle of the normal against the horizontal [rad], in [0, pi/2].
 
     Returns
     -------
@@ -881,10 +889,12 @@ def ransac_plane(X, cov, rng, k=None, iterations=500, alpha=0.001):
     ------
     InsufficientDataError
         Fewer than three points.
+    DegenerateGeometryError
+        No trial was a proper plane (within the tilt), or ``up`` is the zero vector.
     """
     from scipy.stats import norm
 
-    from .errors import InsufficientDataError
+    from .errors import InsufficientDataError, InvalidValueError
     from .validation import check_covariance, check_probability, check_rng
     X = check_vectors(X, 3, "X")
     if X.ndim != 2:
@@ -898,21 +908,44 @@ def ransac_plane(X, cov, rng, k=None, iterations=500, alpha=0.001):
     iterations = check_integer(iterations, "iterations", minimum=1)
     alpha = check_probability(alpha, "alpha")
     k = norm.ppf(1 - alpha / 2) if k is None else check_positive(k, "k")
+    if (up is None) != (max_tilt is None):
+        raise InvalidValueError("up and max_tilt go together")
+    if up is not None:
+        up = check_vectors(up, 3, "up")
+        if up.shape != (3,):
+            raise ShapeError(f"up must have shape (3,), got {up.shape}")
+        if not np.linalg.norm(up) > 0:
+            raise DegenerateGeometryError("up is the zero vector")
+        up = up / np.linalg.norm(up)
+        max_tilt = float(check_finite(max_tilt, "max_tilt"))
+        if not 0 <= max_tilt <= np.pi / 2:
+            raise InvalidValueError(f"max_tilt must lie in [0, pi/2], got {max_tilt}")
+    I = X.shape[0]
     c = X.mean(axis=0)
     Xc = X - c
     best, best_A = None, None
-    for _ in range(iterations):
-        i3 = rng.choice(X.shape[0], 3, replace=False)
-        n = np.cross(Xc[i3[1]] - Xc[i3[0]], Xc[i3[2]] - Xc[i3[0]])
-        nn = np.linalg.norm(n)
-        if not nn > 1e-12 * np.sum((Xc[i3] - Xc[i3].mean(0)) ** 2):
-            continue                                   # collinear sample
-        n = n / nn
-        d = (Xc - Xc[i3[0]]) @ n
-        var = np.einsum("i,nij,j->n", n, cov, n)
-        inl = d**2 <= k**2 * var
-        if best is None or inl.sum() > best.sum():
-            best, best_A = inl, np.r_[n, -n @ (Xc[i3[0]] + c)]
+    for start in range(0, iterations, 1000):
+        i3 = rng.integers(0, I, (min(1000, iterations - start), 3))
+        S = Xc[i3]                                                    # (T, 3, 3)
+        n = np.cross(S[:, 1] - S[:, 0], S[:, 2] - S[:, 0])
+        nn = np.linalg.norm(n, axis=1)
+        ok = nn > 1e-12 * np.sum((S - S.mean(1, keepdims=True)) ** 2, axis=(1, 2))
+        ok &= (i3[:, 0] != i3[:, 1]) & (i3[:, 0] != i3[:, 2]) & (i3[:, 1] != i3[:, 2])
+        n = n[ok] / nn[ok, None]
+        S = S[ok]
+        if up is not None:
+            vertical = np.abs(n @ up) <= np.sin(max_tilt)
+            n, S = n[vertical], S[vertical]
+        if not len(n):
+            continue
+        d = n @ Xc.T - np.sum(n * S[:, 0], axis=1)[:, None]            # (T, I)
+        var = np.einsum("ti,nij,tj->tn", n, cov, n)
+        count = np.sum(d**2 <= k**2 * var, axis=1)
+        t = int(np.argmax(count))
+        if best is None or count[t] > best.sum():
+            best = d[t] ** 2 <= k**2 * var[t]
+            best_A = np.r_[n[t], -n[t] @ (S[t, 0] + c)]
     if best is None:
-        raise DegenerateGeometryError("every sample of three points was collinear")
+        raise DegenerateGeometryError("no sample of three points gave a plane"
+                                      + (" within the tilt" if up is not None else ""))
     return best, best_A
