@@ -296,3 +296,34 @@ def test_ransac_finds_the_plane_and_its_inliers():
     # the threshold is k standard deviations: with k = 0 no point but the three is inlier
     inl0, _ = rc.ransac_plane(X, cov, np.random.default_rng(0), k=1e-9, iterations=5)
     assert inl0.sum() == 3
+
+
+def test_ransac_tilt_constraint_keeps_only_steep_planes():
+    """A plane with its normal 30 deg above the horizontal (120 points) beats a vertical one
+    (50 points) unless the tilt allowed is below 30 deg; the vertical plane wins then."""
+    rng = np.random.default_rng(11)
+    el = np.radians(30.0)
+    n1 = np.array([np.cos(el), 0.0, np.sin(el)])          # up = e3
+    n2 = np.array([0.0, 1.0, 0.0])
+
+    def on_plane(n, m, off):
+        B = np.linalg.svd(n[None])[2][1:]                    # two directions in the plane
+        return off * n + rng.uniform(-1, 1, (m, 2)) @ B
+    X = np.concatenate([on_plane(n1, 120, 0.0), on_plane(n2, 50, 2.0)])
+    sig = 1e-3
+    X += sig * rng.normal(size=X.shape)
+    cov = np.broadcast_to(sig**2 * np.eye(3), (len(X), 3, 3)).copy()
+    up = np.array([0.0, 0.0, 2.0])                           # normalized inside
+    for kw, want, n in (({}, slice(0, 120), n1),
+                        ({"up": up, "max_tilt": np.radians(35)}, slice(0, 120), n1),
+                        ({"up": up, "max_tilt": np.radians(25)}, slice(120, 170), n2)):
+        inl, A = rc.ransac_plane(X, cov, np.random.default_rng(3), iterations=3000, **kw)
+        mask = np.zeros(len(X), bool)
+        mask[want] = True
+        assert np.all(~inl[~mask])
+        assert inl[mask].sum() >= mask.sum() - 3
+        assert abs(abs(A[:3] @ n) - 1) < 1e-3
+        assert np.max(np.abs(X[inl] @ A[:3] + A[3])) < 4 * sig    # the plane through its points
+    with pytest.raises(DegenerateGeometryError):             # no plane is that steep
+        rc.ransac_plane(X[:120], cov[:120], np.random.default_rng(3), iterations=200, up=up,
+                        max_tilt=np.radians(1))

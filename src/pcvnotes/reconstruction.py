@@ -940,10 +940,11 @@ def ransac_plane(X, cov, rng, k=None, iterations=500, alpha=0.001, up=None, max_
             continue
         d = n @ Xc.T - np.sum(n * S[:, 0], axis=1)[:, None]            # (T, I)
         var = np.einsum("ti,nij,tj->tn", n, cov, n)
-        count = np.sum(d**2 <= k**2 * var, axis=1)
+        inl = d**2 <= k**2 * var
+        count = inl.sum(axis=1)
         t = int(np.argmax(count))
         if best is None or count[t] > best.sum():
-            best = d[t] ** 2 <= k**2 * var[t]
+            best = inl[t]
             best_A = np.r_[n[t], -n[t] @ (S[t, 0] + c)]
     if best is None:
         raise DegenerateGeometryError("no sample of three points gave a plane"

@@ -11,7 +11,13 @@ from pathlib import Path
 import numpy as np
 
 from contracts import Contract
-from pcvnotes import DataFormatError, InsufficientDataError, InvalidValueError, ShapeError
+from pcvnotes import (
+    DataFormatError,
+    DegenerateGeometryError,
+    InsufficientDataError,
+    InvalidValueError,
+    ShapeError,
+)
 from pcvnotes import reconstruction as rc
 from pcvnotes.lie import so3_exp
 
@@ -210,7 +216,15 @@ CONTRACTS = {
                  "rng": np.random.default_rng(0), "iterations": 20, "alpha": 0.001},
         {"X": "points", "cov": "cov", "rng": "rng", "iterations": "count", "alpha": "prob"},
         bad=[("two points", lambda kw: {**kw, "X": kw["X"][:2], "cov": kw["cov"][:2]},
-              InsufficientDataError)]),
+              InsufficientDataError),
+             ("up without max_tilt", {"up": np.array([0.0, 1.0, 0.0])}, InvalidValueError),
+             ("max_tilt without up", {"max_tilt": 0.1}, InvalidValueError),
+             ("zero up", {"up": np.zeros(3), "max_tilt": 0.1}, DegenerateGeometryError),
+             ("up of the wrong shape", {"up": np.ones(2), "max_tilt": 0.1}, ShapeError),
+             ("max_tilt beyond a right angle", {"up": np.array([0.0, 1.0, 0.0]),
+                                                "max_tilt": 2.0}, InvalidValueError),
+             ("max_tilt not finite", {"up": np.array([0.0, 1.0, 0.0]), "max_tilt": np.nan},
+              InvalidValueError)]),
     "BundleResult": Contract(
         lambda: {"rec": _rec()},
         bad=_NOT_REC,
