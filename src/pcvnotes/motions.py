@@ -28,13 +28,13 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from ._optional import import_gtsam
 from .errors import (
     ArgumentTypeError,
     ConvergenceError,
     DegenerateGeometryError,
     InsufficientDataError,
     InvalidValueError,
-    MissingDependencyError,
     ShapeError,
 )
 from .ghm import solve_spd
@@ -207,14 +207,7 @@ def _motion_into(R, T, out):
 
 
 def _gtsam():
-    """GTSAM, imported only when a conversion is asked for (the package works without it)."""
-    try:
-        import gtsam
-    except ImportError as err:
-        raise MissingDependencyError(
-            "this conversion needs GTSAM: pip install gtsam (pinned in environment.txt)"
-        ) from err
-    return gtsam
+    return import_gtsam("this conversion")
 
 
 def _pose_matrix(pose, name="pose"):

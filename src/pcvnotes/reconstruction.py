@@ -25,21 +25,30 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
+import scipy.sparse as sps
+from scipy.stats import norm
 
+from ._optional import import_gtsam
 from .errors import (
     ConvergenceError,
     DataFormatError,
     DegenerateGeometryError,
+    InsufficientDataError,
     InvalidValueError,
-    MissingDependencyError,
     ShapeError,
+    SingularMatrixError,
 )
 from .lie import so3_exp
+from .rao import selected_inverse
 from .validation import (
     check_batch,
+    check_covariance,
     check_finite,
     check_integer,
+    check_option,
     check_positive,
+    check_probability,
+    check_rng,
     check_rotation,
     check_vectors,
 )
@@ -592,10 +601,7 @@ def gtsam_cameras(rec):
     """The cameras as GTSAM ``PinholeCameraCal3Bundler`` (pose ``(R^T, Z)``, ``Cal3Bundler(f,
     k1, k2, 0, 0)``); GTSAM's projection of a point is then :func:`project`'s."""
     rec = _rec(rec)
-    try:
-        import gtsam
-    except ImportError as err:
-        raise MissingDependencyError("gtsam_cameras needs GTSAM (pip install gtsam)") from err
+    gtsam = import_gtsam("gtsam_cameras")
     return [gtsam.PinholeCameraCal3Bundler(
         gtsam.Pose3(gtsam.Rot3(rec.R[c].T), rec.Z[c]),
         gtsam.Cal3Bundler(rec.focal[c], rec.k1[c], rec.k2[c], 0.0, 0.0))
@@ -645,7 +651,6 @@ class BundleResult:
         return self._gtsam(lambda: self.marginals.marginalCovariance(self.keys["point"][j]))
 
     def _gtsam(self, call):
-        from .errors import SingularMatrixError
         if self.marginals is None:
             raise SingularMatrixError("GTSAM could not factor the information matrix")
         try:
@@ -656,7 +661,7 @@ class BundleResult:
 
     def joint_covariance(self, keys):
         """Joint marginal covariance of the given GTSAM keys, as one dense matrix."""
-        import gtsam
+        gtsam = import_gtsam("joint_covariance")
         kv = gtsam.KeyVector()
         for k in keys:
             kv.append(k)
@@ -711,9 +716,6 @@ def gtsam_bundle_adjust(rec, sigma_px=1.0, calibration="fixed", cameras="free", 
     MissingDependencyError
         Without GTSAM.
     """
-    from .errors import InsufficientDataError
-    from .validation import check_option
-
     rec = _rec(rec)
     sigma_px = float(check_positive(sigma_px, "sigma_px"))
     calibration = check_option(calibration, ("fixed", "free"), "calibration")
@@ -732,10 +734,7 @@ def gtsam_bundle_adjust(rec, sigma_px=1.0, calibration="fixed", cameras="free", 
         raise InsufficientDataError("a camera without used observations cannot be adjusted")
     if cameras == "free" and rec.n_cameras < 2:
         raise InsufficientDataError("a free network needs at least two cameras")
-    try:
-        import gtsam
-    except ImportError as err:
-        raise MissingDependencyError("gtsam_bundle_adjust needs GTSAM") from err
+    gtsam = import_gtsam("gtsam_bundle_adjust")
     from gtsam.symbol_shorthand import K as Kk
     from gtsam.symbol_shorthand import P as Pk
     from gtsam.symbol_shorthand import X as Xk
@@ -826,10 +825,7 @@ def _hat_diagonal(lin, n_obs, C, points, calibration, cameras, Xk, Kk, Pk):
     space of the projection rows); the entries of ``N^{-1}`` are those of
     :func:`pcvnotes.rao.selected_inverse` on the pattern of ``N``.
     """
-    import gtsam
-    import scipy.sparse as sps
-
-    from .rao import selected_inverse
+    gtsam = import_gtsam("the redundancy numbers")
     order = gtsam.Ordering()
     cams = [Xk(c) for c in range(C)] + [Kk(c) for c in range(C)] if cameras == "free" else []
     for key in cams + [Pk(j) for j in points]:
@@ -892,10 +888,6 @@ def ransac_plane(X, cov, rng, k=None, iterations=500, alpha=0.001, up=None, max_
     DegenerateGeometryError
         No trial was a proper plane (within the tilt), or ``up`` is the zero vector.
     """
-    from scipy.stats import norm
-
-    from .errors import InsufficientDataError, InvalidValueError
-    from .validation import check_covariance, check_probability, check_rng
     X = check_vectors(X, 3, "X")
     if X.ndim != 2:
         raise ShapeError(f"X must have shape (I, 3), got {X.shape}")

@@ -44,12 +44,12 @@ about ``2 / beta^2``, so the bound refuses spreads below about 4e-7 rad).
 import numpy as np
 
 from . import ghm
+from ._optional import import_gtsam
 from .errors import (
     ConvergenceError,
     DegenerateGeometryError,
     InsufficientDataError,
     InvalidValueError,
-    MissingDependencyError,
     ShapeError,
 )
 from .validation import (
@@ -1852,12 +1852,7 @@ def matching_precision(b, sigma_s, alpha, W):
 
 
 def _gtsam():
-    try:
-        import gtsam
-    except ImportError as err:
-        raise MissingDependencyError(
-            "this reference needs GTSAM: pip install gtsam (pinned in environment.txt)") from err
-    return gtsam
+    return import_gtsam("this reference")
 
 
 def _common_sigma(sig, name):
